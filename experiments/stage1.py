@@ -1,0 +1,6 @@
+"""Stage-1 training entry point: `python -m experiments.stage1 [--config NAME] [overrides]`."""
+
+from wam_jax.train.loop import main_stage
+
+if __name__ == "__main__":
+    main_stage(1)

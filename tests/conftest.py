@@ -1,0 +1,53 @@
+"""Test harness: CPU only, shared helpers for fake-device subprocesses."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+# Must happen before jax is imported anywhere in the test process.
+os.environ["JAX_PLATFORMS"] = "cpu"
+os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+
+import pytest  # noqa: E402
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def run_python(code: str, *, devices: int = 1, timeout: float = 900, env: dict | None = None,
+               cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """Run ``code`` in a fresh Python with ``devices`` fake CPU devices; raise with its output on failure."""
+    full_env = dict(os.environ)
+    full_env["JAX_PLATFORMS"] = "cpu"
+    full_env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
+    full_env["PYTHONPATH"] = str(REPO_ROOT) + os.pathsep + full_env.get("PYTHONPATH", "")
+    if env:
+        full_env.update(env)
+    proc = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, timeout=timeout,
+        env=full_env, cwd=str(cwd or REPO_ROOT),
+    )
+    if proc.returncode != 0:
+        raise AssertionError(
+            f"subprocess failed (rc={proc.returncode})\n--- stdout ---\n{proc.stdout[-8000:]}\n"
+            f"--- stderr ---\n{proc.stderr[-8000:]}"
+        )
+    return proc
+
+
+@pytest.fixture(scope="session")
+def fake_devices():
+    """Callable fixture: ``fake_devices(code, n=8)`` runs code in a subprocess with n CPU devices."""
+
+    def _run(code: str, n: int = 8, **kw) -> subprocess.CompletedProcess:
+        return run_python(code, devices=n, **kw)
+
+    return _run
+
+
+@pytest.fixture(scope="session")
+def repo_root() -> Path:
+    return REPO_ROOT
