@@ -1,0 +1,256 @@
+"""The Motion DiT: a DiT-B flow-matching action head (DiT4DiT / GR00T FlowmatchingActionHead shape).
+
+Shapes (B batch, H horizon = 16, A action_dim = 66, S state_dim = 64, L video tokens, Dv video width,
+D = width = 768, E = num_embodiments = 32):
+
+    state (B, S) --[per-embodiment MLP S->2560->D, ReLU]--> state token (B, 1, D)
+    noisy actions (B, H, A), bucket = floor(1000 t)
+        --[per-embodiment action encoder: W1 A->D, concat sinusoid(bucket) (D), W2 2D->D + swish, W3 D->D]
+        + learned position table rows 0..H-1                  --> action tokens (B, H, D)
+    x = [state token, action tokens]                           (B, 1 + H, D)
+    temb = MLP(sinusoid_256(bucket))                           (B, D)
+    16 blocks: even = cross-attention to the video features (K/V Dv -> D), odd = self-attention;
+        x += Drop(Drop(Attn(AdaLN(x, temb))));  x += FF(LN(x))    (AdaLN (scale, shift), FF 4x tanh-GELU)
+    final AdaLN (shift, scale), Linear D->2560, per-embodiment decoder 2560->2560->A (ReLU)
+    velocity = last H tokens                                   (B, H, A)
+
+Per-embodiment projectors (state encoder, action encoder, decoder) are GR00T's CategorySpecificLinear:
+weights (E, in, out) gathered by ``embodiment_id``; the trunk is shared. Parameters are fp32 with
+logical axis names; matmuls run in ``dtype`` (bf16 by default); LayerNorm, modulation and the timestep
+MLP run in fp32. The video K/V and the state token do not depend on the flow time, so
+:meth:`MotionDiT.context` computes them once and :meth:`MotionDiT.velocity` reuses them across the
+Euler steps (``__call__`` = both).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from wam_jax.configs import MotionDiTConfig
+from wam_jax.flow import time_bucket
+
+Array = jax.Array
+Dtype = Any
+
+
+def torch_linear_init(fan_in: int):
+    """PyTorch's default Linear init (kaiming-uniform a=sqrt(5)): U(-1/sqrt(fan_in), 1/sqrt(fan_in))."""
+    bound = 1.0 / math.sqrt(max(fan_in, 1))
+
+    def init(key, shape, dtype=jnp.float32):
+        return jax.random.uniform(key, shape, dtype, -bound, bound)
+
+    return init
+
+
+class Linear(nn.Module):
+    """Dense layer with fp32 params, logical axes ``axes = (in_axis, out_axis)``, compute in ``dtype``."""
+
+    features: int
+    axes: tuple[str | None, str | None]
+    dtype: Dtype = jnp.bfloat16
+    use_bias: bool = True
+
+    @nn.compact
+    def __call__(self, x: Array) -> Array:
+        fan_in = x.shape[-1]
+        kernel = self.param("kernel", nn.with_logical_partitioning(torch_linear_init(fan_in), self.axes),
+                            (fan_in, self.features), jnp.float32)
+        y = jnp.dot(x.astype(self.dtype), kernel.astype(self.dtype))
+        if self.use_bias:
+            bias = self.param("bias", nn.with_logical_partitioning(torch_linear_init(fan_in), (self.axes[1],)),
+                              (self.features,), jnp.float32)
+            y = y + bias.astype(self.dtype)
+        return y
+
+
+class CategorySpecificLinear(nn.Module):
+    """GR00T's per-category linear: W (E, in, out) ~ 0.02 N(0,1), b (E, out) = 0, gathered by id.
+
+    ``x`` (B, ..., in), ``ids`` (B,) int32 -> (B, ..., out). An id outside [0, E) gathers NaN weights
+    (``mode="fill"``), so a bad embodiment id poisons the output instead of silently reusing a slot.
+    """
+
+    num_categories: int
+    features: int
+    axes: tuple[str | None, str | None]
+    dtype: Dtype = jnp.bfloat16
+
+    @nn.compact
+    def __call__(self, x: Array, ids: Array) -> Array:
+        fan_in = x.shape[-1]
+        w = self.param("kernel", nn.with_logical_partitioning(nn.initializers.normal(0.02), ("embodiment",) + self.axes),
+                       (self.num_categories, fan_in, self.features), jnp.float32)
+        b = self.param("bias", nn.with_logical_partitioning(nn.initializers.zeros, ("embodiment", self.axes[1])),
+                       (self.num_categories, self.features), jnp.float32)
+        ids = ids.astype(jnp.int32)
+        w_sel = jnp.take(w, ids, axis=0, mode="fill", fill_value=jnp.nan).astype(self.dtype)  # (B, in, out)
+        b_sel = jnp.take(b, ids, axis=0, mode="fill", fill_value=jnp.nan).astype(self.dtype)  # (B, out)
+        xs = x.astype(self.dtype).reshape(x.shape[0], -1, fan_in)
+        y = jnp.einsum("bli,bio->blo", xs, w_sel) + b_sel[:, None, :]
+        return y.reshape(x.shape[:-1] + (self.features,))
+
+
+def sinusoid(t: Array, dim: int, *, flip_sin_to_cos: bool, shift: float) -> Array:
+    """Sinusoidal embedding of a float array ``t`` (...,) -> (..., dim), fp32.
+
+    freq_k = exp(-ln(1e4) k / (dim/2 - shift)), k = 0..dim/2-1; output [sin, cos] or, flipped, [cos, sin].
+    The timestep encoder uses (256, flip, shift 1) (diffusers ``Timesteps``); the action encoder uses
+    (768, no flip, shift 0).
+    """
+    half = dim // 2
+    freqs = jnp.exp(-math.log(10000.0) * jnp.arange(half, dtype=jnp.float32) / (half - shift))
+    ang = t.astype(jnp.float32)[..., None] * freqs
+    sin, cos = jnp.sin(ang), jnp.cos(ang)
+    return jnp.concatenate([cos, sin] if flip_sin_to_cos else [sin, cos], axis=-1)
+
+
+def layer_norm(x: Array, eps: float) -> Array:
+    """Affine-free LayerNorm over the last axis in fp32."""
+    x = x.astype(jnp.float32)
+    mean = jnp.mean(x, -1, keepdims=True)
+    var = jnp.mean(jnp.square(x - mean), -1, keepdims=True)
+    return (x - mean) * jax.lax.rsqrt(var + eps)
+
+
+class Attention(nn.Module):
+    """diffusers ``Attention`` as used by the DiT: q/k/v/out Linear with bias, SDPA scale 1/sqrt(hd),
+    Dropout inside ``to_out``. ``kv`` = precomputed (k, v) each (B, S, heads, hd), or None = self."""
+
+    num_heads: int
+    head_dim: int
+    dropout: float
+    dtype: Dtype
+
+    def setup(self):
+        inner = self.num_heads * self.head_dim
+        self.to_q = Linear(inner, ("embed", "heads"), self.dtype)
+        self.to_k = Linear(inner, (None, "heads"), self.dtype)
+        self.to_v = Linear(inner, (None, "heads"), self.dtype)
+        self.to_out = Linear(inner, ("heads", "embed"), self.dtype)
+        self.drop = nn.Dropout(self.dropout)
+
+    def _split(self, y: Array) -> Array:
+        return y.reshape(y.shape[:-1] + (self.num_heads, self.head_dim))
+
+    def project_kv(self, context: Array) -> tuple[Array, Array]:
+        """(B, S, Dc) -> k, v (B, S, heads, hd)."""
+        return self._split(self.to_k(context)), self._split(self.to_v(context))
+
+    def __call__(self, x: Array, kv: tuple[Array, Array] | None, deterministic: bool) -> Array:
+        q = self._split(self.to_q(x))
+        k, v = self.project_kv(x) if kv is None else kv
+        o = jax.nn.dot_product_attention(q, k.astype(q.dtype), v.astype(q.dtype))
+        o = self.to_out(o.reshape(o.shape[:-2] + (-1,)))
+        return self.drop(o, deterministic=deterministic)
+
+
+class MotionBlock(nn.Module):
+    """One ``BasicTransformerBlock``: AdaLN -> (cross|self) attention -> +; LN -> FF -> +."""
+
+    cfg: MotionDiTConfig
+    cross: bool
+    dtype: Dtype
+
+    def setup(self):
+        c = self.cfg
+        self.norm1 = Linear(2 * c.width, ("embed", "adaln"), jnp.float32)  # (scale, shift) from SiLU(temb)
+        self.attn = Attention(c.num_heads, c.width // c.num_heads, c.dropout, self.dtype)
+        self.attn_drop = nn.Dropout(c.dropout if c.final_dropout else 0.0)
+        hidden = int(c.mlp_ratio * c.width)
+        self.ff_in = Linear(hidden, ("embed", "mlp"), self.dtype)
+        self.ff_out = Linear(c.width, ("mlp", "embed"), self.dtype)
+        self.ff_drop1 = nn.Dropout(c.dropout)
+        self.ff_drop2 = nn.Dropout(c.dropout if c.final_dropout else 0.0)
+
+    def project_kv(self, features: Array) -> tuple[Array, Array]:
+        return self.attn.project_kv(features)
+
+    def __call__(self, x: Array, temb: Array, kv: tuple[Array, Array] | None, deterministic: bool) -> Array:
+        scale, shift = jnp.split(self.norm1(nn.silu(temb)), 2, axis=-1)  # fp32 (B, D) each
+        h = layer_norm(x, 1e-5) * (1.0 + scale[:, None]) + shift[:, None]
+        a = self.attn(h.astype(self.dtype), kv if self.cross else None, deterministic)
+        x = x + self.attn_drop(a, deterministic=deterministic).astype(jnp.float32)
+        h = nn.gelu(self.ff_in(layer_norm(x, 1e-5).astype(self.dtype)), approximate=True)
+        h = self.ff_out(self.ff_drop1(h, deterministic=deterministic))
+        return x + self.ff_drop2(h, deterministic=deterministic).astype(jnp.float32)
+
+
+class MotionDiT(nn.Module):
+    """DiT-B motion head; see the module docstring. ``__call__`` matches the TEAM contract."""
+
+    cfg: MotionDiTConfig
+    dtype: Dtype = jnp.bfloat16
+
+    def setup(self):
+        c = self.cfg
+        if c.width % c.num_heads:
+            raise ValueError(f"motion.width {c.width} is not divisible by motion.num_heads {c.num_heads}")
+        if c.horizon > c.max_seq_len:
+            raise ValueError(f"motion.horizon {c.horizon} exceeds the position table (motion.max_seq_len "
+                             f"{c.max_seq_len})")
+        E = c.num_embodiments
+        # per-embodiment projectors
+        self.state_enc1 = CategorySpecificLinear(E, c.hidden_size, (None, "motion_hidden"), self.dtype)
+        self.state_enc2 = CategorySpecificLinear(E, c.width, ("motion_hidden", "embed"), self.dtype)
+        self.action_enc1 = CategorySpecificLinear(E, c.width, (None, "embed"), self.dtype)
+        self.action_enc2 = CategorySpecificLinear(E, c.width, (None, "mlp"), self.dtype)
+        self.action_enc3 = CategorySpecificLinear(E, c.width, ("mlp", "embed"), self.dtype)
+        self.decoder1 = CategorySpecificLinear(E, c.hidden_size, ("motion_hidden", None), self.dtype)
+        self.decoder2 = CategorySpecificLinear(E, c.action_dim, (None, None), self.dtype)
+        self.pos_embed = self.param("pos_embed", nn.with_logical_partitioning(nn.initializers.normal(0.02),
+                                                                              (None, "embed")),
+                                    (c.max_seq_len, c.width), jnp.float32)
+        # shared trunk
+        self.time_lin1 = Linear(c.width, (None, "embed"), jnp.float32)
+        self.time_lin2 = Linear(c.width, ("embed", None), jnp.float32)
+        self.blocks = [MotionBlock(c, cross=(i % 2 == 0), dtype=self.dtype)
+                       for i in range(c.num_blocks)]
+        self.norm_out = Linear(2 * c.width, ("embed", "adaln"), jnp.float32)  # (shift, scale)
+        self.proj_out = Linear(c.hidden_size, ("embed", "motion_hidden"), self.dtype)
+
+    # ------------------------------------------------------------------------------------ pieces
+    def context(self, state: Array, video_features: Array, embodiment_id: Array) -> dict:
+        """Flow-time-independent inputs: state token (B, 1, D) and per-cross-block video K/V."""
+        c = self.cfg
+        if state.shape[-1] != c.state_dim:
+            raise ValueError(f"state must be (B, {c.state_dim}), got {tuple(state.shape)}")
+        s = self.state_enc2(nn.relu(self.state_enc1(state[:, None, :], embodiment_id)), embodiment_id)
+        feats = video_features.astype(self.dtype)
+        kvs = [blk.project_kv(feats) if blk.cross else None for blk in self.blocks]
+        return {"state_token": s, "kv": kvs, "embodiment_id": embodiment_id}
+
+    def velocity(self, ctx: dict, noisy_actions: Array, t: Array, deterministic: bool = True) -> Array:
+        """Velocity (B, H, A) f32 for ``noisy_actions`` (B, H, A) at flow time ``t`` (B,) given :meth:`context`."""
+        c = self.cfg
+        B, H, A = noisy_actions.shape
+        if A != c.action_dim or H > c.max_seq_len:
+            raise ValueError(f"noisy_actions must be (B, H<={c.max_seq_len}, {c.action_dim}), got {noisy_actions.shape}")
+        eid = ctx["embodiment_id"]
+        bucket = time_bucket(t, c.num_timestep_buckets).astype(jnp.float32)  # (B,)
+        temb = self.time_lin2(nn.silu(self.time_lin1(sinusoid(bucket, 256, flip_sin_to_cos=True, shift=1.0))))
+        # action encoder: the same bucket sinusoid on every token
+        a = self.action_enc1(noisy_actions, eid)
+        tau = jnp.broadcast_to(sinusoid(bucket, c.width, flip_sin_to_cos=False, shift=0.0)[:, None, :],
+                               (B, H, c.width)).astype(a.dtype)
+        a = self.action_enc3(nn.swish(self.action_enc2(jnp.concatenate([a, tau], -1), eid)), eid)
+        a = a.astype(jnp.float32) + self.pos_embed[:H][None]
+        x = jnp.concatenate([ctx["state_token"].astype(jnp.float32), a], axis=1)  # (B, 1+H, D) fp32 residual
+        for blk, kv in zip(self.blocks, ctx["kv"], strict=True):
+            x = blk(x, temb, kv, deterministic)
+        shift, scale = jnp.split(self.norm_out(nn.silu(temb)), 2, axis=-1)
+        x = layer_norm(x, 1e-6) * (1.0 + scale[:, None]) + shift[:, None]
+        y = self.proj_out(x[:, -H:].astype(self.dtype))
+        y = self.decoder2(nn.relu(self.decoder1(y, eid)), eid)
+        return y.astype(jnp.float32)
+
+    def __call__(self, noisy_actions: Array, t: Array, state: Array, video_features: Array,
+                 embodiment_id: Array, deterministic: bool = True) -> Array:
+        """(B, H, 66) noisy actions, (B,) flow time, (B, 64) state, (B, L, Dv) features, (B,) ids -> (B, H, 66)."""
+        ctx = self.context(state, video_features, embodiment_id)
+        return self.velocity(ctx, noisy_actions, t, deterministic)
