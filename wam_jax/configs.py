@@ -56,6 +56,7 @@ class VideoDiTConfig:
     timestep_scale: float = 0.001  # checkpoint multiplies its 0..1000 input by this
     hook_block: int = 17  # 0-based block whose output the motion head reads
     attention: Literal["xla", "cudnn", "auto"] = "auto"  # auto = cudnn on GPU, xla elsewhere
+    qk_norm_eps: float = 1e-6  # official Cosmos QK-RMSNorm eps (diffusers' port uses 1e-5)
 
 
 @dataclass(frozen=True)
@@ -155,6 +156,13 @@ class DataConfig:
     num_workers: int = 0  # grain worker processes (0 = in-process)
     shuffle_seed: int = 0
     prompt_dropout: float = 0.0
+    # DATA additions: camera override, mixture source binding ("NAME=PATH"), stats file, short episodes.
+    video_key: str = ""  # empty = the embodiment spec's video_key, or the dataset's only camera
+    mixture_root: str = ""  # folder holding one sub-folder per mixture source (named by the source slug)
+    mixture_sources: tuple[str, ...] = ()  # "SOURCE=PATH" bindings; override mixture_root per source
+    norm_stats_path: str = ""  # stats JSON to use instead of computing from the data (e.g. a base checkpoint's)
+    skip_short_episodes: bool = False  # drop (and report) episodes shorter than the window instead of erroring
+    num_threads: int = 4  # grain read threads per process
 
 
 # --------------------------------------------------------------------------------------------- train
@@ -204,6 +212,7 @@ class MeshConfig:
     data: int = 1
     fsdp: int = -1
     tensor: int = 1
+    min_shard_bytes: int = 1 << 20  # params smaller than this stay replicated (train/sharding.py)
 
 
 # ---------------------------------------------------------------------------------------------- eval

@@ -1,0 +1,151 @@
+"""VideoDiT (Cosmos-Predict2.5 MinimalV1LVGDiT) on the tiny preset: shapes, hook truncation, remat,
+per-frame timesteps, logical axes, dtypes, input validation, and the exact 2B parameter count."""
+
+from __future__ import annotations
+
+import math
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from wam_jax.configs import get_config
+from wam_jax.models.video_dit import VideoDiT
+
+B, T, H, W = 2, 3, 8, 6
+
+
+@pytest.fixture(scope="module")
+def setup():
+    cfg = get_config("tiny").model.video
+    model = VideoDiT(cfg)
+    k1, k2, k3 = jax.random.split(jax.random.PRNGKey(0), 3)
+    lat = jax.random.normal(k1, (B, T, H, W, cfg.latent_channels))
+    cm = jnp.zeros((B, T)).at[:, 0].set(1.0)
+    ts = jnp.full((B, T), 0.7).at[:, 0].set(1e-4)
+    txt = jax.random.normal(k2, (B, 5, cfg.text_embed_dim))
+    boxed = model.init(k3, lat, cm, ts, txt)
+    params = nn.unbox(boxed)
+    fwd = jax.jit(lambda p, *a: model.apply(p, *a))
+    return cfg, model, boxed, params, fwd, (lat, cm, ts, txt)
+
+
+def test_forward_shapes_and_features(setup):
+    cfg, model, _, params, fwd, args = setup
+    v = fwd(params, *args)
+    assert v.shape == (B, T, H, W, cfg.latent_channels) and v.dtype == jnp.float32
+    assert np.isfinite(np.asarray(v)).all()
+    f = model.apply(params, *args, method=VideoDiT.features)
+    assert f.shape == (B, T * (H // 2) * (W // 2), cfg.model_channels)
+    f1 = model.apply(params, *args, stop_after_block=cfg.hook_block)
+    np.testing.assert_array_equal(np.asarray(f), np.asarray(f1))
+    f0 = model.apply(params, *args, stop_after_block=0)
+    assert not np.allclose(np.asarray(f0), np.asarray(f))
+
+
+def _poison_blocks_from(params, k):
+    """NaN every block param with layer index > k."""
+    def poison(a):
+        return a.at[k + 1:].set(jnp.nan)
+    p = jax.tree_util.tree_map(lambda a: a, params)
+    p["params"]["blocks"] = jax.tree_util.tree_map(poison, params["params"]["blocks"])
+    return p
+
+
+def test_hook_does_not_compute_later_blocks(setup):
+    cfg, model, _, params, _, args = setup
+    k = cfg.hook_block
+    bad = _poison_blocks_from(params, k)
+    f_bad = model.apply(bad, *args, stop_after_block=k)
+    f_ok = model.apply(params, *args, stop_after_block=k)
+    np.testing.assert_array_equal(np.asarray(f_bad), np.asarray(f_ok))  # NaN blocks never touched
+    assert np.isnan(np.asarray(model.apply(bad, *args))).all()  # ... but the full forward uses them
+    # gradients of the hooked output w.r.t. later blocks are exactly zero (not computed)
+    g = jax.jit(jax.grad(lambda p: model.apply(p, *args, stop_after_block=k).sum()))(params)
+    later = jax.tree_util.tree_leaves(jax.tree_util.tree_map(lambda a: a[k + 1:], g["params"]["blocks"]))
+    earlier = jax.tree_util.tree_leaves(jax.tree_util.tree_map(lambda a: a[: k + 1], g["params"]["blocks"]))
+    assert all(float(jnp.abs(x).max()) == 0.0 for x in later)
+    assert any(float(jnp.abs(x).max()) > 0.0 for x in earlier)
+
+
+def test_remat_same_values_and_grads(setup):
+    cfg, _, _, params, _, args = setup
+
+    def vg(remat):
+        mod = VideoDiT(cfg, remat=remat)
+        return jax.jit(jax.value_and_grad(lambda p: jnp.mean(mod.apply(p, *args) ** 2)))(params)
+
+    l1, g1 = vg("none")
+    for remat in ("full", "dots"):
+        l2, g2 = vg(remat)
+        np.testing.assert_allclose(l1, l2, rtol=1e-6)
+        for a, b in zip(jax.tree_util.tree_leaves(g1), jax.tree_util.tree_leaves(g2), strict=True):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-7)
+
+
+def test_per_frame_timesteps_and_masks_matter(setup):
+    _, _, _, params, fwd, (lat, cm, ts, txt) = setup
+    base = np.asarray(fwd(params, lat, cm, ts, txt))
+    # a different timestep on frame 0 only changes the output (per-frame modulation + attention mixing)
+    ts2 = ts.at[:, 0].set(0.5)
+    assert not np.allclose(base, np.asarray(fwd(params, lat, cm, ts2, txt)))
+    # the condition-mask channel is an input
+    assert not np.allclose(base, np.asarray(fwd(params, lat, jnp.zeros_like(cm), ts, txt)))
+    # per-sample independence: batch row 1 does not depend on row 0
+    lat2 = lat.at[0].set(0.0)
+    np.testing.assert_allclose(base[1], np.asarray(fwd(params, lat2, cm, ts, txt))[1], rtol=1e-5, atol=1e-6)
+
+
+def test_text_changes_output(setup):
+    _, _, _, params, fwd, (lat, cm, ts, txt) = setup
+    a = np.asarray(fwd(params, lat, cm, ts, txt))
+    b = np.asarray(fwd(params, lat, cm, ts, txt * 0.5 + 1.0))
+    assert not np.allclose(a, b)
+
+
+def test_every_param_has_logical_axes(setup):
+    _, _, boxed, _, _, _ = setup
+    leaves = jax.tree_util.tree_leaves(boxed["params"], is_leaf=lambda x: isinstance(x, nn.Partitioned))
+    assert leaves and all(isinstance(x, nn.Partitioned) for x in leaves)
+    for x in leaves:
+        assert len(x.names) == x.value.ndim
+        assert x.value.dtype == jnp.float32
+    block_leaves = jax.tree_util.tree_leaves(boxed["params"]["blocks"],
+                                             is_leaf=lambda x: isinstance(x, nn.Partitioned))
+    assert all(x.names[0] == "layers" for x in block_leaves)
+
+
+def test_bf16_compute_close_to_fp32(setup):
+    cfg, _, _, params, fwd, args = setup
+    m16 = VideoDiT(cfg, jnp.bfloat16)
+    v16 = m16.apply(params, *args)
+    v32 = fwd(params, *args)
+    assert v16.dtype == jnp.float32
+    rel = float(jnp.linalg.norm(v16 - v32) / jnp.linalg.norm(v32))
+    assert rel < 3e-2, rel
+
+
+def test_input_validation(setup):
+    cfg, model, _, params, _, (lat, cm, ts, txt) = setup
+    with pytest.raises(ValueError, match="timesteps"):
+        model.apply(params, lat, cm, ts[:, :2], txt)
+    with pytest.raises(ValueError, match="divisible"):
+        model.apply(params, lat[:, :, :7], cm, ts, txt)
+    with pytest.raises(ValueError, match="text_emb"):
+        model.apply(params, lat, cm, ts, txt[..., :3])
+    with pytest.raises(ValueError, match="stop_after_block"):
+        model.apply(params, lat, cm, ts, txt, stop_after_block=cfg.num_blocks)
+    with pytest.raises(ValueError, match="remat"):
+        VideoDiT(cfg, remat="some").apply(params, lat, cm, ts, txt)
+
+
+def test_cosmos2b_param_count_exact():
+    cfg = get_config("cosmos2b").model.video
+    model = VideoDiT(cfg, jnp.bfloat16)
+    shapes = jax.eval_shape(lambda: model.init(
+        jax.random.PRNGKey(0), jnp.zeros((1, 3, 28, 28, 16)), jnp.zeros((1, 3)), jnp.zeros((1, 3)),
+        jnp.zeros((1, 8, cfg.text_embed_dim))))
+    n = sum(math.prod(x.shape) for x in jax.tree_util.tree_leaves(nn.unbox(shapes)))
+    assert n == 2_059_174_912

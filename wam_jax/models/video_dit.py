@@ -1,0 +1,320 @@
+"""Cosmos-Predict2.5 video DiT (``MinimalV1LVGDiT``) in Flax linen.
+
+Architecture (per block, pre-norm, AdaLN-LoRA modulated, no biases, no dropout)::
+
+    x += gate1 * SelfAttn(LN(x) * (1 + scale1) + shift1)     # QK RMSNorm, 3D RoPE (rotate-half)
+    x += gate2 * CrossAttn(LN(x) * (1 + scale2) + shift2)    # QK RMSNorm, no RoPE, 1024-d text K/V
+    x += gate3 * MLP(LN(x) * (1 + scale3) + shift3)          # Linear D->4D, exact GELU, Linear 4D->D
+
+with (shift_i, scale_i, gate_i) = Linear(Linear(SiLU(t_emb))) + adaln_lora (the shared term), t_emb =
+RMSNorm(sinusoid(t)) and adaln_lora = Linear(SiLU(Linear(sinusoid(t)))), one (per-frame) timestep per
+latent frame. Inputs are channels-last latents (B, T, H, W, 16) plus a condition-mask and a padding-mask
+channel (18 channels, patchified 1x2x2 channel-major into 72-vectors); the output is unpatchified
+channel-minor. Time semantics: ``timesteps`` is the network time sigma in [0, 1] (what diffusers 0.42.1
+passes; the official net receives 1000 * sigma and multiplies by ``timestep_scale`` = 0.001).
+
+Numerics: params fp32; the residual stream, LayerNorm, modulation, timestep MLP, RoPE and the final layer
+run in fp32; the big matmuls and attention run in ``dtype`` (bf16 on GPU).
+
+Blocks are one ``nn.scan`` over stacked params (leading logical axis ``layers``), optionally rematerialised
+("full" | "dots"); ``stop_after_block=k`` scans only over the first k + 1 slices, so later blocks are not
+computed (nor differentiated).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from wam_jax.configs import VideoDiTConfig
+from wam_jax.nn.attention import attention, resolve_attention_impl
+from wam_jax.nn.axes import Dense
+from wam_jax.nn.embeddings import timestep_sinusoid
+from wam_jax.nn.norms import RMSNorm, layer_norm
+from wam_jax.nn.rope import apply_rope_rotate_half, cosmos_rope_angles
+
+LN_EPS = 1e-6
+REMAT_POLICIES = ("none", "full", "dots")
+
+
+def _modulate(x: jax.Array, shift: jax.Array, scale: jax.Array, t: int) -> jax.Array:
+    """LN(x) * (1 + scale) + shift with per-frame (B, T, D) modulation on tokens (B, T*S, D); fp32."""
+    b, n, d = x.shape
+    xn = layer_norm(x, LN_EPS).reshape(b, t, n // t, d)
+    return (xn * (1.0 + scale[:, :, None]) + shift[:, :, None]).reshape(b, n, d)
+
+
+def _gated(gate: jax.Array, y: jax.Array, t: int) -> jax.Array:
+    b, n, d = y.shape
+    return (gate[:, :, None] * y.astype(jnp.float32).reshape(b, t, n // t, d)).reshape(b, n, d)
+
+
+class AdaLNModulation(nn.Module):
+    """SiLU -> Linear(D -> lora) -> Linear(lora -> n*D), fp32 (Cosmos ``adaln_modulation_*``)."""
+
+    n: int
+    features: int
+    lora_dim: int
+
+    @nn.compact
+    def __call__(self, t_emb: jax.Array) -> jax.Array:
+        h = Dense(self.lora_dim, axes=("embed", "lora"), name="linear_1")(nn.silu(t_emb))
+        return Dense(self.n * self.features, axes=("lora", "adaln"), name="linear_2")(h)
+
+
+class Attention(nn.Module):
+    """Multi-head attention with QK RMSNorm; RoPE on q/k when ``angles`` is given."""
+
+    cfg: VideoDiTConfig
+    dtype: Any
+    impl: str
+    kv_axis: str  # logical axis of the K/V input ("embed" for self-attn, "cross_embed" for cross-attn)
+
+    @nn.compact
+    def __call__(self, x: jax.Array, context: jax.Array, angles: jax.Array | None) -> jax.Array:
+        cfg, dt = self.cfg, self.dtype
+        d, nh = cfg.model_channels, cfg.num_heads
+        hd = d // nh
+        b, lq, _ = x.shape
+        lk = context.shape[1]
+        q = Dense(d, axes=("embed", "heads"), dtype=dt, name="q_proj")(x).reshape(b, lq, nh, hd)
+        k = Dense(d, axes=(self.kv_axis, "heads"), dtype=dt, name="k_proj")(context).reshape(b, lk, nh, hd)
+        v = Dense(d, axes=(self.kv_axis, "heads"), dtype=dt, name="v_proj")(context).reshape(b, lk, nh, hd)
+        q = RMSNorm(cfg.qk_norm_eps, name="q_norm")(q)  # fp32, one (head_dim,) scale shared by all heads
+        k = RMSNorm(cfg.qk_norm_eps, name="k_norm")(k)
+        if angles is not None:
+            q = apply_rope_rotate_half(q, angles)
+            k = apply_rope_rotate_half(k, angles)
+        o = attention(q.astype(dt), k.astype(dt), v.astype(dt), self.impl).reshape(b, lq, d)
+        return Dense(d, axes=("heads", "embed"), dtype=dt, name="output_proj")(o)
+
+
+class MLP(nn.Module):
+    cfg: VideoDiTConfig
+    dtype: Any
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        hidden = int(self.cfg.model_channels * self.cfg.mlp_ratio)
+        h = Dense(hidden, axes=("embed", "mlp"), dtype=self.dtype, name="layer1")(x)
+        h = nn.gelu(h, approximate=False)  # exact erf GELU (torch nn.GELU default)
+        return Dense(self.cfg.model_channels, axes=("mlp", "embed"), dtype=self.dtype, name="layer2")(h)
+
+
+class Block(nn.Module):
+    """One DiT block; scan body signature (carry, *broadcast) -> (carry, None)."""
+
+    cfg: VideoDiTConfig
+    dtype: Any
+    impl: str
+
+    @nn.compact
+    def __call__(self, x, t_emb, adaln_lora, text, angles):
+        cfg, dt = self.cfg, self.dtype
+        d, t = cfg.model_channels, t_emb.shape[1]
+
+        def mod(name):
+            m = AdaLNModulation(3, d, cfg.adaln_lora_dim, name=name)(t_emb) + adaln_lora
+            return jnp.split(m, 3, axis=-1)  # shift, scale, gate
+
+        shift, scale, gate = mod("adaln_modulation_self_attn")
+        h = _modulate(x, shift, scale, t).astype(dt)
+        x = x + _gated(gate, Attention(cfg, dt, self.impl, "embed", name="self_attn")(h, h, angles), t)
+
+        shift, scale, gate = mod("adaln_modulation_cross_attn")
+        h = _modulate(x, shift, scale, t).astype(dt)
+        x = x + _gated(gate, Attention(cfg, dt, self.impl, "cross_embed", name="cross_attn")(h, text, None), t)
+
+        shift, scale, gate = mod("adaln_modulation_mlp")
+        h = _modulate(x, shift, scale, t).astype(dt)
+        x = x + _gated(gate, MLP(cfg, dt, name="mlp")(h), t)
+        return x, None
+
+
+class BlockStack(nn.Module):
+    """``length`` blocks as one scan over stacked params (leading axis ``layers``)."""
+
+    cfg: VideoDiTConfig
+    dtype: Any
+    impl: str
+    remat: str
+    length: int
+
+    @nn.compact
+    def __call__(self, x, t_emb, adaln_lora, text, angles):
+        block = Block
+        if self.remat == "full":
+            block = nn.remat(Block, prevent_cse=False, policy=jax.checkpoint_policies.nothing_saveable)
+        elif self.remat == "dots":
+            block = nn.remat(Block, prevent_cse=False,
+                             policy=jax.checkpoint_policies.dots_with_no_batch_dims_saveable)
+        scanned = nn.scan(
+            block,
+            variable_axes={"params": 0},
+            split_rngs={"params": True},
+            in_axes=(nn.broadcast,) * 4,
+            length=self.length,
+            metadata_params={nn.PARTITION_NAME: "layers"},
+        )
+        x, _ = scanned(self.cfg, self.dtype, self.impl, name="layers")(x, t_emb, adaln_lora, text, angles)
+        return x
+
+
+def _take_first(n: int):
+    def fn(variables):
+        return jax.tree_util.tree_map(lambda a: a[:n], variables)
+
+    return fn
+
+
+class VideoDiT(nn.Module):
+    """Cosmos-Predict2.5 DiT. See the module docstring for the architecture and numerics.
+
+    Attributes:
+      cfg: the network config (``cosmos2b`` preset = the released 2B).
+      dtype: compute dtype of matmuls/attention (params stay fp32).
+      remat: "none" | "full" | "dots" rematerialisation of each block.
+    """
+
+    cfg: VideoDiTConfig
+    dtype: Any = jnp.float32
+    remat: str = "none"
+
+    @nn.compact
+    def __call__(
+        self,
+        latents: jax.Array,
+        cond_mask: jax.Array,
+        timesteps: jax.Array,
+        text_emb: jax.Array,
+        padding_mask: jax.Array | None = None,
+        stop_after_block: int | None = None,
+    ) -> jax.Array:
+        """Velocity prediction, or hooked block activations.
+
+        Args:
+          latents: (B, T, H, W, latent_channels) normalised VAE latents (clean on conditioning frames).
+          cond_mask: (B, T) 1.0 on conditioning latent frames, else 0.0.
+          timesteps: (B, T) network time sigma in [0, 1] per latent frame (NOT x1000; conditioning
+            frames get e.g. 1e-4).
+          text_emb: (B, N, text_embed_dim) raw text embeddings (projected to ``crossattn_dim`` inside when
+            ``use_crossattn_projection``), or (B, N, crossattn_dim) otherwise.
+          padding_mask: optional (B, H, W) padding mask at latent resolution (default zeros).
+          stop_after_block: k -> return the (B, T*(H/p)*(W/p), model_channels) fp32 activations after block
+            k (0-based) without computing blocks k+1..; None -> full forward.
+
+        Returns:
+          velocity (B, T, H, W, latent_channels) fp32, or the block-k activations.
+        """
+        cfg, dt = self.cfg, self.dtype
+        if self.remat not in REMAT_POLICIES:
+            raise ValueError(f"VideoDiT remat must be one of {REMAT_POLICIES}, got {self.remat!r}")
+        b, t, h, w, c = latents.shape
+        p, pt = cfg.patch_spatial, cfg.patch_temporal
+        d, nh = cfg.model_channels, cfg.num_heads
+        hd = d // nh
+        self._check_inputs(latents, cond_mask, timesteps, text_emb, padding_mask, stop_after_block)
+        tp, hp, wp = t // pt, h // p, w // p
+
+        # 1. inputs: [latent | condition mask | padding mask] channels, then channel-major patches.
+        cmask = jnp.broadcast_to(cond_mask.astype(jnp.float32)[:, :, None, None, None], (b, t, h, w, 1))
+        pmask = jnp.zeros((b, h, w), jnp.float32) if padding_mask is None else padding_mask.astype(jnp.float32)
+        pmask = jnp.broadcast_to(pmask[:, None, :, :, None], (b, t, h, w, 1))
+        x = jnp.concatenate([latents.astype(jnp.float32), cmask, pmask], axis=-1)
+        cin = x.shape[-1]
+        x = x.reshape(b, tp, pt, hp, p, wp, p, cin).transpose(0, 1, 3, 5, 7, 2, 4, 6)
+        x = x.reshape(b, tp * hp * wp, cin * pt * p * p)
+        x = Dense(d, axes=("patch", "embed"), dtype=dt, name="x_embedder")(x).astype(jnp.float32)
+
+        # 2. RoPE table (fp32) for the (T, H/p, W/p) grid.
+        ratios = (cfg.rope_t_extrapolation, cfg.rope_h_extrapolation, cfg.rope_w_extrapolation)
+        angles = cosmos_rope_angles(tp, hp, wp, hd, ratios)
+
+        # 3. time: sinusoid -> (a) adaln_lora = Linear(SiLU(Linear(.))) shared by all blocks; (b) t_emb.
+        sin = timestep_sinusoid(timesteps.astype(jnp.float32), d)  # (B, T, D)
+        adaln_lora = TimestepEmbedder(d, name="t_embedder")(sin)  # (B, T, 3D)
+        t_emb = RMSNorm(LN_EPS, name="t_embedding_norm")(sin)  # (B, T, D)
+
+        # 4. text: optional 100352 -> 1024 projection + exact GELU.
+        text = text_emb.astype(dt)
+        if cfg.use_crossattn_projection:
+            text = Dense(cfg.crossattn_dim, axes=("text_embed", "cross_embed"), use_bias=True, dtype=dt,
+                         name="crossattn_proj")(text)
+            text = nn.gelu(text, approximate=False)
+        text = text.astype(dt)
+
+        # 5. blocks (one scan; truncated at the hook when asked).
+        impl = resolve_attention_impl(cfg.attention, dt, hd)
+        n_run = cfg.num_blocks if stop_after_block is None else stop_after_block + 1
+        if n_run == cfg.num_blocks or self.is_initializing():
+            stack = BlockStack(cfg, dt, impl, self.remat, cfg.num_blocks, name="blocks")
+        else:
+            stack = nn.map_variables(BlockStack, "params", trans_in_fn=_take_first(n_run))(
+                cfg, dt, impl, self.remat, n_run, name="blocks")
+        x = stack(x, t_emb, adaln_lora, text, angles)
+        if stop_after_block is not None and not self.is_initializing():
+            return x
+
+        # 6. final layer (fp32) and channel-minor unpatchify.
+        x = FinalLayer(cfg, name="final_layer")(x, t_emb, adaln_lora)
+        x = x.reshape(b, tp, hp, wp, p, p, pt, cfg.latent_channels)
+        x = x.transpose(0, 1, 6, 2, 4, 3, 5, 7).reshape(b, t, h, w, cfg.latent_channels)
+        return x
+
+    def features(self, latents, cond_mask, timesteps, text_emb, padding_mask=None, block: int | None = None):
+        """Activations (B, L, model_channels) after ``block`` (default ``cfg.hook_block``); later blocks skipped."""
+        k = self.cfg.hook_block if block is None else block
+        return self(latents, cond_mask, timesteps, text_emb, padding_mask, stop_after_block=k)
+
+    def _check_inputs(self, latents, cond_mask, timesteps, text_emb, padding_mask, stop_after_block):
+        cfg = self.cfg
+        if latents.ndim != 5 or latents.shape[-1] != cfg.latent_channels:
+            raise ValueError(f"VideoDiT latents must be (B, T, H, W, {cfg.latent_channels}), got {latents.shape}")
+        b, t, h, w, _ = latents.shape
+        p, pt = cfg.patch_spatial, cfg.patch_temporal
+        if h % p or w % p or t % pt:
+            raise ValueError(f"VideoDiT latent (T, H, W) = {(t, h, w)} must be divisible by the patch "
+                             f"({pt}, {p}, {p})")
+        if h // p > cfg.max_patches_hw or w // p > cfg.max_patches_hw or t // pt > cfg.max_latent_frames:
+            raise ValueError(f"VideoDiT latent grid {(t // pt, h // p, w // p)} exceeds the RoPE caps "
+                             f"(max_latent_frames={cfg.max_latent_frames}, max_patches_hw={cfg.max_patches_hw})")
+        for name, arr in (("cond_mask", cond_mask), ("timesteps", timesteps)):
+            if arr.shape != (b, t):
+                raise ValueError(f"VideoDiT {name} must be (B, T) = {(b, t)}, got {arr.shape}")
+        want = cfg.text_embed_dim if cfg.use_crossattn_projection else cfg.crossattn_dim
+        if text_emb.ndim != 3 or text_emb.shape[0] != b or text_emb.shape[-1] != want:
+            raise ValueError(f"VideoDiT text_emb must be (B={b}, N, {want}), got {text_emb.shape}")
+        if padding_mask is not None and padding_mask.shape != (b, h, w):
+            raise ValueError(f"VideoDiT padding_mask must be (B, H, W) = {(b, h, w)}, got {padding_mask.shape}")
+        if stop_after_block is not None and not 0 <= stop_after_block < cfg.num_blocks:
+            raise ValueError(f"stop_after_block must be in [0, {cfg.num_blocks}), got {stop_after_block}")
+
+
+class FinalLayer(nn.Module):
+    """LN -> modulate with (shift, scale) = AdaLN(t_emb) + adaln_lora[:2D] -> Linear(D -> p*p*pt*C), fp32."""
+
+    cfg: VideoDiTConfig
+
+    @nn.compact
+    def __call__(self, x, t_emb, adaln_lora):
+        cfg = self.cfg
+        d = cfg.model_channels
+        mod = AdaLNModulation(2, d, cfg.adaln_lora_dim, name="adaln_modulation")(t_emb) + adaln_lora[..., : 2 * d]
+        shift, scale = jnp.split(mod, 2, axis=-1)
+        x = _modulate(x, shift, scale, t_emb.shape[1])
+        out = cfg.patch_temporal * cfg.patch_spatial**2 * cfg.latent_channels
+        return Dense(out, axes=("embed", "patch"), name="linear")(x)
+
+
+class TimestepEmbedder(nn.Module):
+    """Cosmos ``t_embedder.1``: Linear(D -> D) -> SiLU -> Linear(D -> 3D), no biases, fp32."""
+
+    features: int
+
+    @nn.compact
+    def __call__(self, sin: jax.Array) -> jax.Array:
+        h = Dense(self.features, axes=("embed", "mlp"), name="linear_1")(sin)
+        return Dense(3 * self.features, axes=("mlp", "adaln"), name="linear_2")(nn.silu(h))

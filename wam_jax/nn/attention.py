@@ -1,0 +1,36 @@
+"""Scaled dot-product attention through ``jax.nn.dot_product_attention``.
+
+``implementation``: "cudnn" (fused flash kernel, GPU, bf16/fp16 only), "xla" (portable), or "auto" =
+cudnn when running on GPU with a half-precision compute dtype and a supported head_dim, else xla.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+
+def resolve_attention_impl(kind: str, dtype: Any, head_dim: int) -> str:
+    """Map a config value ("auto" | "xla" | "cudnn") to a concrete jax implementation name."""
+    if kind not in ("auto", "xla", "cudnn"):
+        raise ValueError(f"attention implementation must be 'auto', 'xla' or 'cudnn', got {kind!r}")
+    half = jnp.dtype(dtype) in (jnp.dtype(jnp.bfloat16), jnp.dtype(jnp.float16))
+    if kind == "cudnn":
+        if not half:
+            raise ValueError(f"attention='cudnn' needs a bf16/fp16 compute dtype, got {jnp.dtype(dtype).name}; "
+                             "use attention='xla' or compute_dtype='bfloat16'")
+        return "cudnn"
+    if kind == "auto":
+        on_gpu = jax.default_backend() in ("gpu", "cuda")
+        return "cudnn" if (on_gpu and half and head_dim % 8 == 0 and head_dim <= 128) else "xla"
+    return "xla"
+
+
+def attention(q: jax.Array, k: jax.Array, v: jax.Array, implementation: str = "xla") -> jax.Array:
+    """Full (unmasked, non-causal) attention. q (B, Lq, H, D), k/v (B, Lk, H, D) -> (B, Lq, H, D).
+
+    Scale 1/sqrt(D). Inputs are used in their dtype (cast them to the compute dtype before calling).
+    """
+    return jax.nn.dot_product_attention(q, k, v, implementation=implementation)
