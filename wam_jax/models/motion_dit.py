@@ -31,6 +31,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from wam_jax import flow
 from wam_jax.configs import MotionDiTConfig
 from wam_jax.flow import time_bucket
 
@@ -248,6 +249,46 @@ class MotionDiT(nn.Module):
         y = self.proj_out(x[:, -H:].astype(self.dtype))
         y = self.decoder2(nn.relu(self.decoder1(y, eid)), eid)
         return y.astype(jnp.float32)
+
+    def sample(self, ctx: dict, rng: Array, action_mask: Array | None = None) -> Array:
+        """Euler-integrate ``num_inference_steps`` steps from N(0, I) noise: (B, H, A) f32 actions.
+
+        ``action_mask`` (B, H, A) or (A,) zeroes the padded dims of the noisy input at every step (as in
+        training, see :meth:`loss`) and of the result; None = every dim valid.
+        """
+        c = self.cfg
+        b = ctx["state_token"].shape[0]
+        noise = jax.random.normal(rng, (b, c.horizon, c.action_dim), jnp.float32)
+        m = None if action_mask is None else jnp.broadcast_to(action_mask, noise.shape).astype(jnp.float32)
+
+        def vf(x, t):
+            return self.velocity(ctx, x if m is None else x * m, t)
+
+        out = flow.euler_sample(vf, noise if m is None else noise * m, c.num_inference_steps)
+        return out if m is None else out * m
+
+    def loss(self, ctx: dict, actions: Array, action_mask: Array, rng: Array, repeats: int = 1,
+             deterministic: bool = True) -> tuple[Array, dict]:
+        """Flow-matching loss of the motion head given :meth:`context` (B rows) and clean actions (B, H, A).
+
+        Each sample is repeated ``repeats`` times (the context is tiled, not recomputed) with fresh
+        ``t = min(Beta(1.5, 1) / 0.999, 1)`` and noise per copy. Padded dims (``action_mask`` False) are
+        zeroed in the noisy input and excluded from the masked global mean, so whatever the target holds
+        there changes neither the loss nor the gradients.
+        """
+        c = self.cfg
+        if actions.ndim != 3 or actions.shape[1:] != (c.horizon, c.action_dim):
+            raise ValueError(f"actions must be (B, {c.horizon}, {c.action_dim}), got {tuple(actions.shape)}")
+        mask = jnp.broadcast_to(action_mask, actions.shape)
+        ctx, x0, mask = flow.repeat_batch((ctx, actions.astype(jnp.float32), mask), repeats)
+        k_t, k_n = jax.random.split(rng)
+        t = flow.sample_motion_time(k_t, (x0.shape[0],), c.noise_beta_alpha, c.noise_beta_beta, c.noise_s)
+        noise = jax.random.normal(k_n, x0.shape, jnp.float32)
+        mf = mask.astype(jnp.float32)
+        x_t = flow.interpolate(x0 * mf, noise, t) * mf
+        v = self.velocity(ctx, x_t, t, deterministic)
+        loss = flow.masked_mse(v, flow.velocity_target(x0 * mf, noise), mask)
+        return loss, {"motion_t_mean": jnp.mean(t)}
 
     def __call__(self, noisy_actions: Array, t: Array, state: Array, video_features: Array,
                  embodiment_id: Array, deterministic: bool = True) -> Array:
