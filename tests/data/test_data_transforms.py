@@ -1,0 +1,85 @@
+"""Embodiment specs: layout, masks, normalisation and its inverse."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from wam_jax.data.stats import RunningStats
+from wam_jax.data.transforms import (
+    EmbodimentSpec,
+    Part,
+    get_embodiment,
+    list_embodiments,
+    register_embodiment,
+    resize_frames,
+    to_model_range,
+)
+
+
+def _stats(x):
+    r = RunningStats()
+    r.update(x)
+    return r.result()
+
+
+def test_g1_layout_matches_team_contract():
+    spec = get_embodiment("g1_sim")
+    assert spec.slot == 0 and spec.video_key == "observation.images.ego"
+    assert spec.raw_state_dim == 35 and spec.state_out_dim == 64  # 58 sincos + 2 + 3 + 1
+    assert spec.raw_action_dim == 66 and spec.action_out_dim == 66
+    rng = np.random.default_rng(0)
+    state = rng.normal(size=(100, 35))
+    action = np.concatenate([rng.integers(-16, 16, (100, 64)) / 16, rng.uniform(0, 1, (100, 2))], 1)
+    stats = {"observation.state": _stats(state), "action": _stats(action)}
+    s, m = spec.normalize_state({"observation.state": state[7]}, stats)
+    assert s.shape == (64,) and m.all()
+    np.testing.assert_allclose(s[:29], np.sin(state[7, :29]), rtol=1e-6)
+    np.testing.assert_allclose(s[29:58], np.cos(state[7, :29]), rtol=1e-6)
+    lo, hi = state[:, 29:31].min(0), state[:, 29:31].max(0)
+    np.testing.assert_allclose(s[58:60], 2 * (state[7, 29:31] - lo) / (hi - lo) - 1, rtol=1e-5)
+    np.testing.assert_allclose(s[60:63], state[7, 31:34], rtol=1e-6)  # gravity: none
+    a, am = spec.normalize_actions({"action": action[:16]}, stats)
+    assert a.shape == (16, 66) and am.shape == (16, 66) and am.all()
+    np.testing.assert_allclose(a[:, :64], action[:16, :64], rtol=1e-6)  # tokens pass through
+    assert a[:, 64:].min() >= -1 - 1e-6 and a[:, 64:].max() <= 1 + 1e-6
+    np.testing.assert_allclose(spec.unnormalize_actions(a, stats), action[:16], atol=1e-5)
+
+
+def test_short_spec_is_padded_and_masked():
+    spec = get_embodiment("arm7_sim")
+    rng = np.random.default_rng(1)
+    st, ac = rng.normal(size=(50, 8)), rng.normal(size=(50, 8))
+    stats = {"observation.state": _stats(st), "action": _stats(ac)}
+    s, m = spec.normalize_state({"observation.state": st[:4]}, stats)
+    assert s.shape == (4, 64) and m.sum() == 15 and not s[:, 15:].any()
+    a, am = spec.normalize_actions({"action": ac[:16]}, stats)
+    assert a.shape == (16, 66) and am[:, :8].all() and not am[:, 8:].any() and not a[:, 8:].any()
+    np.testing.assert_allclose(spec.unnormalize_actions(a, stats), ac[:16], atol=1e-5)
+
+
+def test_q01_q99_and_constant_dims():
+    spec = EmbodimentSpec("t_q", 9, state=(Part("s", 0, 2, "min_max"),), action=(Part("a", 0, 2, "min_max"),))
+    spec = spec.with_normalization("q01_q99")
+    x = np.linspace(0, 1, 1001)[:, None] * np.array([[1.0, 0.0]]) + np.array([[0.0, 3.0]])  # dim 1 constant
+    stats = {"a": _stats(x)}
+    a, _ = spec.normalize_actions({"a": x[[10, 500, 990]]}, stats)
+    np.testing.assert_allclose(a[:, 0], [-1, 0, 1], atol=0.01)
+    assert not a[:, 1].any()  # max == min -> 0
+
+
+def test_registry_errors():
+    with pytest.raises(KeyError, match="unknown embodiment 'nope'"):
+        get_embodiment("nope")
+    with pytest.raises(ValueError, match="slot 0 already used"):
+        register_embodiment(EmbodimentSpec("other", 0, state=(), action=()))
+    assert list_embodiments()[:2] == ["g1_sim", "arm7_sim"]
+
+
+def test_image_transforms():
+    img = np.zeros((2, 48, 64, 3), np.uint8)
+    img[:, :, 8:56] = 200  # the centre square is bright, the side bands (cropped away) dark
+    out = resize_frames(img, 24)
+    assert out.shape == (2, 24, 24, 3) and out.min() == 200
+    x = to_model_range(np.array([0, 255], np.uint8))
+    np.testing.assert_allclose(x, [-1, 1])
