@@ -38,7 +38,14 @@ def test_g1_layout_matches_team_contract():
     np.testing.assert_allclose(s[29:58], np.cos(state[7, :29]), rtol=1e-6)
     lo, hi = state[:, 29:31].min(0), state[:, 29:31].max(0)
     np.testing.assert_allclose(s[58:60], 2 * (state[7, 29:31] - lo) / (hi - lo) - 1, rtol=1e-5)
-    np.testing.assert_allclose(s[60:63], state[7, 31:34], rtol=1e-6)  # gravity: none
+    # gravity: TEAM.md says "none"; envs/g1_spec.py (SIM, preferred when present) says min_max
+    grav = spec.state[2]
+    assert grav.name == "gravity" and (grav.start, grav.end) == (31, 34)
+    if grav.norm == "none":
+        np.testing.assert_allclose(s[60:63], state[7, 31:34], rtol=1e-6)
+    else:
+        lo, hi = state[:, 31:34].min(0), state[:, 31:34].max(0)
+        np.testing.assert_allclose(s[60:63], 2 * (state[7, 31:34] - lo) / (hi - lo) - 1, rtol=1e-5)
     a, am = spec.normalize_actions({"action": action[:16]}, stats)
     assert a.shape == (16, 66) and am.shape == (16, 66) and am.all()
     np.testing.assert_allclose(a[:, :64], action[:16, :64], rtol=1e-6)  # tokens pass through
@@ -83,3 +90,33 @@ def test_image_transforms():
     assert out.shape == (2, 24, 24, 3) and out.min() == 200
     x = to_model_range(np.array([0, 255], np.uint8))
     np.testing.assert_allclose(x, [-1, 1])
+
+
+def test_registry_prefers_envs_spec_without_mujoco():
+    """g1_sim comes from envs/g1_spec.py when it exists, and looking it up imports neither mujoco nor jax."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from wam_jax.data.transforms import get_embodiment, is_provisional;"
+            "s = get_embodiment('g1_sim'); import importlib.util as u;"
+            "has = u.find_spec('envs.g1_spec') is not None;"
+            "assert is_provisional('g1_sim') == (not has), (has, s);"
+            "assert 'mujoco' not in sys.modules and 'jax' not in sys.modules and 'grain' not in sys.modules;"
+            "print('ok', has)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=str(
+        __import__("pathlib").Path(__file__).resolve().parents[2]))
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("ok")
+
+
+def test_spec_from_parts_checks_tiling():
+    from wam_jax.data.transforms import spec_from_parts
+
+    good = spec_from_parts(name="x", slot=7, state_column="s", action_column="a",
+                           state_parts=(("q", (0, 3), "sincos", (0, 6)), ("g", (3, 4), "min_max", (6, 7))),
+                           action_parts=(("t", (0, 2), "none", (0, 2)),))
+    assert good.state_out_dim == 7 and good.action_out_dim == 2
+    with pytest.raises(ValueError, match="part 'g' declares model slice"):
+        spec_from_parts(name="x", slot=7, state_column="s", action_column="a",
+                        state_parts=(("q", (0, 3), "sincos", (0, 6)), ("g", (3, 4), "min_max", (7, 8))),
+                        action_parts=())

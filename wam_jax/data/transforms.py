@@ -229,6 +229,29 @@ def to_model_range(frames: np.ndarray) -> np.ndarray:
     return np.asarray(frames, np.float32) / 127.5 - 1.0
 
 
+def spec_from_parts(*, name: str, slot: int, state_column: str, action_column: str, state_parts, action_parts,
+                    state_dim: int = STATE_DIM, action_dim: int = ACTION_DIM,
+                    video_key: str = "observation.images.ego", description: str = "") -> EmbodimentSpec:
+    """Build a spec from plain tables ``(part_name, (raw_start, raw_end), norm, (model_start, model_end))``
+    (the form envs/g1_spec.py uses, free of wam_jax types). The model slices must tile the layout in
+    order; a gap or overlap is an error naming the part."""
+
+    def conv(column, rows, what):
+        parts, off = [], 0
+        for pname, (a, b), norm, (ma, mb) in rows:
+            p = Part(column, int(a), int(b), norm, pname)
+            if (ma, mb) != (off, off + p.out_dim):
+                raise ValueError(f"embodiment {name}: {what} part {pname!r} declares model slice [{ma}, {mb}) but "
+                                 f"follows on [{off}, {off + p.out_dim}) ({norm} of {p.raw_dim} raw dims)")
+            off += p.out_dim
+            parts.append(p)
+        return tuple(parts)
+
+    return EmbodimentSpec(name=name, slot=slot, state=conv(state_column, state_parts, "state"),
+                          action=conv(action_column, action_parts, "action"), video_key=video_key,
+                          state_dim=state_dim, action_dim=action_dim, description=description)
+
+
 # ---------------------------------------------------------------------------------------- registry
 _REGISTRY: dict[str, EmbodimentSpec] = {}
 _PROVISIONAL: set[str] = set()
@@ -266,7 +289,9 @@ def _load_lazy() -> None:
         if found is None:
             continue
         m = importlib.import_module(mod)
-        # A module may register its specs itself, or just define EmbodimentSpec objects at top level.
+        # A module may define register() (envs/g1_spec.py does), or EmbodimentSpec objects at top level.
+        if callable(getattr(m, "register", None)):
+            m.register()
         for v in vars(m).values():
             if isinstance(v, EmbodimentSpec) and _REGISTRY.get(v.name) is not v:
                 register_embodiment(v)
