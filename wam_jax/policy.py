@@ -1,0 +1,398 @@
+"""The MotionWAM policy: load a training checkpoint, infer action chunks, and a pure sample function.
+
+Two ways to use it::
+
+    from wam_jax.policy import load_policy
+    policy = load_policy("runs/tiny/stage3/checkpoints/30")          # params, config, stats, prompts
+    out = policy.infer({"image": rgb_uint8, "state": raw_state, "prompt": "kick the ball"})
+    out["actions"]        # (H, 66) float32, UN-normalised (64 motion-token values + 2 grippers)
+    out["motion_tokens"]  # (H, 2, 32) float32, the token values snapped to the FSQ grid k/16
+    out["grippers"]       # (H, 2) float32
+    out["policy_timing"]  # {"infer_ms", "h2d_ms", "compute_ms", "d2h_ms", "batch_size"}
+
+    # pure JAX (the MJX evaluator uses exactly this; jit- and vmap-able):
+    actions = jax.jit(policy.sample_fn)(policy.params, obs_batch, rng)   # (B, H, 66) un-normalised
+
+Observation of :meth:`Policy.infer` (one robot step, unbatched; also the server's request schema):
+  * ``image``: uint8 (S, S*V, 3) with S = ``wam.image_size``, V = ``wam.num_views`` (views side by side
+    on the width), or (V, S, S, 3). Resize on the robot side (the bandwidth is then minimal).
+  * ``state``: the RAW proprio vector as recorded in the dataset's ``observation.state`` column
+    (g1_sim: 35 floats); the policy applies the checkpoint's embodiment spec and norm stats, so training
+    and serving transforms cannot drift. Callers that already hold the normalised padded model state
+    send ``state_normalized`` (state_dim = 64 floats) INSTEAD (both = error).
+  * ``prompt``: the task instruction; must be one of the checkpoint's prompt table
+    (``policy.prompts``), unknown prompts are rejected (embed new ones with
+    ``python -m experiments.embed_prompts``).
+
+``obs_batch`` of :meth:`Policy.sample_fn` (the TEAM contract): ``{"image": uint8 (B, S, S*V, 3),
+"state": f32 (B, 64) normalised, "prompt_id": int32 (B,), "embodiment_id": int32 (B,)}``. ``params`` is
+:attr:`Policy.params` = ``{"model": model params, "prompts": prompt-table rows (P, ...),
+"action_scale": (E, 66), "action_offset": (E, 66)}``: prompt rows and the per-embodiment affine action
+de-normalisation travel as arrays, so nothing large is baked into the compiled program and another
+checkpoint of the same shape reuses the compilation.
+
+This module imports jax/flax and the model, never mujoco, torch or grain.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from wam_jax import motion_tokens as mt
+from wam_jax.configs import Config
+from wam_jax.serving.chunking import ChunkExecutor, ensemble_weights
+from wam_jax.serving.protocol import BAD_REQUEST, UNKNOWN_PROMPT, RequestError, check_array, check_prompt
+
+__all__ = ["Policy", "load_policy", "action_affine", "ChunkExecutor", "ensemble_weights", "bucket_size"]
+
+
+def bucket_size(n: int, max_batch: int) -> int:
+    """Device batch size for ``n`` requests: the next power of two, capped at ``max_batch`` (bounded
+    number of compilations)."""
+    if n < 1 or n > max_batch:
+        raise ValueError(f"batch of {n} requests; expected 1..{max_batch}")
+    b = 1
+    while b < n:
+        b *= 2
+    return min(b, max_batch)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Prepared:
+    """One validated observation, host numpy, ready to stack."""
+
+    image: np.ndarray  # uint8 (S, S*V, 3)
+    state: np.ndarray  # f32 (state_dim,) normalised
+    prompt_id: int
+    embodiment_id: int
+
+
+class Policy:
+    """A MotionWAM policy with its params, config, prompt table and embodiment transforms.
+
+    Build it with :func:`load_policy` (from a checkpoint) or :meth:`Policy.create` (from params in
+    memory, e.g. a random init for benchmarks).
+
+    Args:
+      cfg: the resolved training config.
+      params: the ``sample_fn`` params (see module docstring); leaves may be numpy or device arrays.
+      prompts: the prompt strings, row ``i`` of ``params["prompts"]`` belongs to ``prompts[i]``.
+      embodiment_id: slot of the embodiment this policy serves (``infer``).
+      state_fn: raw state (raw_dim,) -> normalised model state (state_dim,) (numpy), or None when only
+        ``state_normalized`` is accepted.
+      raw_state_dim: length of the raw state vector ``state_fn`` expects.
+      max_batch: most observations per device call (server batching); batches are padded to powers of 2.
+      seed: seed of the policy's own PRNG stream (one split per call).
+      metadata: extra entries for :attr:`metadata` (sent to WebSocket clients on connect).
+    """
+
+    def __init__(self, cfg: Config, params: dict, prompts: Sequence[str], *, embodiment_id: int = 0,
+                 state_fn=None, raw_state_dim: int | None = None, max_batch: int = 8, seed: int = 0,
+                 metadata: dict | None = None):
+        from wam_jax.models.wam import MotionWAM
+
+        missing = {"model", "prompts", "action_scale", "action_offset"} - set(params)
+        if missing:
+            raise ValueError(f"policy params are missing {sorted(missing)}; build them with Policy.create "
+                             "or load_policy")
+        m = cfg.model.motion
+        if not 0 <= embodiment_id < m.num_embodiments:
+            raise ValueError(f"embodiment_id {embodiment_id} outside [0, {m.num_embodiments}) "
+                             "(model.motion.num_embodiments)")
+        if len(prompts) != int(np.shape(params["prompts"])[0]):
+            raise ValueError(f"{len(prompts)} prompts but the prompt table has {np.shape(params['prompts'])[0]} rows")
+        self.cfg = cfg
+        self.model = MotionWAM(cfg.model)
+        self.prompts = tuple(prompts)
+        self._prompt_index = {p: i for i, p in enumerate(self.prompts)}
+        self.embodiment_id = int(embodiment_id)
+        self.state_fn = state_fn
+        self.raw_state_dim = raw_state_dim
+        self.max_batch = int(max_batch)
+        w = cfg.model.wam
+        self.image_shape = (w.image_size, w.image_size * w.num_views, 3)
+        self.horizon, self.action_dim, self.state_dim = m.horizon, m.action_dim, m.state_dim
+        self.params = jax.device_put(params)
+        self._rng = jax.random.PRNGKey(seed)
+        self.jit_sample_fn = jax.jit(self.sample_fn)
+        self._extra_metadata = dict(metadata or {})
+
+    # ----------------------------------------------------------------------------- construction
+    @classmethod
+    def create(cls, cfg: Config, model_params: dict, prompts: Sequence[str], prompt_rows, *,
+               action_scale=None, action_offset=None, **kw) -> Policy:
+        """From model params in memory. ``action_scale/offset`` (E, action_dim): raw = x * scale + offset
+        per embodiment slot (default identity: the model's normalised actions are returned as-is)."""
+        from flax import linen as nn
+
+        m = cfg.model.motion
+        shape = (m.num_embodiments, m.action_dim)
+        tree = model_params["params"] if "params" in model_params else model_params
+        params = {
+            "model": nn.meta.unbox(tree),
+            "prompts": prompt_rows,
+            "action_scale": np.ones(shape, np.float32) if action_scale is None else np.asarray(action_scale, np.float32),
+            "action_offset": np.zeros(shape, np.float32) if action_offset is None else np.asarray(action_offset, np.float32),
+        }
+        for k in ("action_scale", "action_offset"):
+            if params[k].shape != shape:
+                raise ValueError(f"{k} must have shape {shape} (num_embodiments, action_dim), got {params[k].shape}")
+        return cls(cfg, params, prompts, **kw)
+
+    # ---------------------------------------------------------------------------------- pure path
+    def sample_fn(self, params: dict, obs_batch: dict, rng: jax.Array) -> jax.Array:
+        """Pure: (params, obs_batch, rng) -> un-normalised action chunks (B, H, action_dim) float32.
+
+        jit- and vmap-able; ``obs_batch`` keys ``image`` uint8 (B, S, S*V, 3), ``state`` f32 (B, 64)
+        normalised, ``prompt_id`` int32 (B,), ``embodiment_id`` int32 (B,).
+        """
+        from wam_jax.models.wam import MotionWAM
+
+        eid = jnp.asarray(obs_batch["embodiment_id"], jnp.int32)
+        rows = jnp.take(params["prompts"], jnp.asarray(obs_batch["prompt_id"], jnp.int32), axis=0)
+        x = self.model.apply({"params": params["model"]}, obs_batch["image"],
+                             jnp.asarray(obs_batch["state"], jnp.float32), rows, eid, rng,
+                             method=MotionWAM.sample_actions)
+        scale = jnp.take(params["action_scale"], eid, axis=0)[:, None, :]
+        offset = jnp.take(params["action_offset"], eid, axis=0)[:, None, :]
+        return x.astype(jnp.float32) * scale + offset
+
+    def single_fn(self, params: dict, obs: dict, rng: jax.Array) -> jax.Array:
+        """Unbatched variant ``(params, obs, rng) -> (H, action_dim)`` (the SIM rollout's policy
+        signature; vmap it over envs, or call :meth:`sample_fn` on the whole batch)."""
+        batched = jax.tree.map(lambda a: jnp.asarray(a)[None], obs)
+        return self.sample_fn(params, batched, rng)[0]
+
+    # ------------------------------------------------------------------------------ host path
+    @property
+    def metadata(self) -> dict:
+        return {
+            "policy": "MotionWAM",
+            "config": self.cfg.name,
+            "action_horizon": self.horizon,
+            "action_dim": self.action_dim,
+            "image_shape": list(self.image_shape),
+            "num_views": self.cfg.model.wam.num_views,
+            "state_dim": self.state_dim,
+            "raw_state_dim": self.raw_state_dim,
+            "embodiment_id": self.embodiment_id,
+            "prompts": list(self.prompts),
+            "control_hz": 50,
+            "obs_keys": {"image": "uint8 (S, S*V, 3)", "state": "float raw (raw_state_dim,)",
+                         "state_normalized": "float (state_dim,) instead of state", "prompt": "str"},
+            **self._extra_metadata,
+        }
+
+    def prompt_id(self, prompt: str) -> int:
+        try:
+            return self._prompt_index[prompt]
+        except KeyError:
+            raise RequestError(
+                UNKNOWN_PROMPT, f"unknown prompt {prompt!r}: this checkpoint knows {len(self.prompts)} prompts "
+                f"({list(self.prompts)[:8]}{' ...' if len(self.prompts) > 8 else ''}); embed new prompts with "
+                "`python -m experiments.embed_prompts` and retrain/re-export the checkpoint"
+            ) from None
+
+    def prepare(self, obs: dict) -> _Prepared:
+        """Validate one observation and apply the host-side transforms (raises ``RequestError``)."""
+        if not isinstance(obs, dict):
+            raise RequestError(BAD_REQUEST, f"observation must be a dict, got {type(obs).__name__}")
+        s, w, _ = self.image_shape
+        v = self.cfg.model.wam.num_views
+        img = obs.get("image")
+        if isinstance(img, np.ndarray) and v > 1 and img.ndim == 4:
+            img = check_array(obs, "image", (v, s, s, 3), "u", what="uint8 views")
+            img = np.concatenate(list(img), axis=1)
+        else:
+            img = check_array(obs, "image", self.image_shape, "u", what=f"uint8 RGB, resize to {s}x{w} on the robot")
+        if img.dtype != np.uint8:
+            raise RequestError(BAD_REQUEST, f"observation['image'] must be uint8, got {img.dtype}")
+        if ("state" in obs) == ("state_normalized" in obs):
+            raise RequestError(BAD_REQUEST, "send exactly one of 'state' (raw proprio, "
+                               f"{self.raw_state_dim} floats) or 'state_normalized' ({self.state_dim} floats)")
+        if "state" in obs:
+            if self.state_fn is None:
+                raise RequestError(BAD_REQUEST, "this policy has no raw-state transform; send 'state_normalized'")
+            raw = check_array(obs, "state", (self.raw_state_dim,), "f", what="raw proprio, dataset layout")
+            state = np.asarray(self.state_fn(raw.astype(np.float32)), np.float32)
+        else:
+            state = check_array(obs, "state_normalized", (self.state_dim,), "f", what="normalised model state")
+        if not np.all(np.isfinite(state)):
+            raise RequestError(BAD_REQUEST, "state contains NaN or inf")
+        pid = self.prompt_id(check_prompt(obs))
+        return _Prepared(np.ascontiguousarray(img), state.astype(np.float32), pid, self.embodiment_id)
+
+    def _next_rng(self) -> jax.Array:
+        self._rng, k = jax.random.split(self._rng)
+        return k
+
+    def run_batch(self, items: Sequence[_Prepared]) -> list[dict]:
+        """Run prepared observations as ONE device call (padded to a power of two); blocks until the
+        results are on the host. Returns one output dict per item (see :meth:`infer`)."""
+        n = len(items)
+        b = bucket_size(n, self.max_batch)
+        pad = [items[-1]] * (b - n)
+        rows = list(items) + pad
+        host = {
+            "image": np.stack([r.image for r in rows]),
+            "state": np.stack([r.state for r in rows]),
+            "prompt_id": np.asarray([r.prompt_id for r in rows], np.int32),
+            "embodiment_id": np.asarray([r.embodiment_id for r in rows], np.int32),
+        }
+        t0 = time.perf_counter()
+        dev = jax.block_until_ready(jax.device_put(host))
+        t1 = time.perf_counter()
+        out = jax.block_until_ready(self.jit_sample_fn(self.params, dev, self._next_rng()))
+        t2 = time.perf_counter()
+        actions = np.asarray(out)[:n]
+        t3 = time.perf_counter()
+        timing = {"infer_ms": (t3 - t0) * 1e3, "h2d_ms": (t1 - t0) * 1e3, "compute_ms": (t2 - t1) * 1e3,
+                  "d2h_ms": (t3 - t2) * 1e3, "batch_size": b}
+        return [self._outputs(a, timing) for a in actions]
+
+    def _outputs(self, actions: np.ndarray, timing: dict) -> dict:
+        tokens, grippers = mt.split_action(actions[:, : mt.ACTION_DIM])
+        return {
+            "actions": actions.astype(np.float32),
+            "motion_tokens": np.asarray(mt.quantize(tokens), np.float32),
+            "grippers": np.asarray(grippers, np.float32),
+            "policy_timing": dict(timing),
+        }
+
+    def infer(self, obs: dict) -> dict:
+        """One observation -> ``{"actions" (H, 66), "motion_tokens" (H, 2, 32), "grippers" (H, 2),
+        "policy_timing"}`` (un-normalised; see the module docstring for the observation keys)."""
+        return self.run_batch([self.prepare(obs)])[0]
+
+    def infer_batch(self, obs_list: Sequence[dict]) -> list[dict]:
+        """Several observations, run in device batches of at most ``max_batch``."""
+        prepared = [self.prepare(o) for o in obs_list]
+        out: list[dict] = []
+        for i in range(0, len(prepared), self.max_batch):
+            out += self.run_batch(prepared[i: i + self.max_batch])
+        return out
+
+    def warmup(self, batch_sizes: Sequence[int] | None = None) -> dict[int, float]:
+        """Compile the device batch sizes ahead of the first request; returns {batch: seconds}."""
+        sizes = batch_sizes or sorted({bucket_size(n, self.max_batch) for n in range(1, self.max_batch + 1)})
+        item = _Prepared(np.zeros(self.image_shape, np.uint8), np.zeros((self.state_dim,), np.float32), 0,
+                         self.embodiment_id)
+        times = {}
+        for b in sizes:
+            t = time.perf_counter()
+            self.run_batch([item] * b)
+            times[b] = time.perf_counter() - t
+        return times
+
+    def chunk_executor(self, exec_steps: int, **kw) -> ChunkExecutor:
+        """A per-control-step policy executing ``exec_steps`` of each chunk (see ``ChunkExecutor``)."""
+        return ChunkExecutor(self.infer, exec_steps, **kw)
+
+
+def action_affine(spec, stats: dict, action_dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """(scale, offset) (action_dim,) with ``raw = normalised * scale + offset`` for ``spec``'s action parts
+    (min_max / q01_q99 / none; the data pipeline's inverse, as one affine map so it runs on device).
+    Dims past the spec's parts (padding) map to 0."""
+    scale = np.zeros((action_dim,), np.float32)
+    offset = np.zeros((action_dim,), np.float32)
+    off = 0
+    for p in spec.action:
+        n = p.out_dim
+        if p.norm == "none":
+            scale[off:off + n] = 1.0
+        elif p.norm in ("min_max", "q01_q99"):
+            if p.key not in stats:
+                raise KeyError(f"embodiment {spec.name}: the checkpoint's norm stats have no action key {p.key!r} "
+                               f"(have {sorted(stats)})")
+            s = stats[p.key]
+            get = (lambda k, s=s: np.asarray(s[k] if isinstance(s, dict) else getattr(s, k), np.float64).reshape(-1))
+            lo_k, hi_k = ("min", "max") if p.norm == "min_max" else ("q01", "q99")
+            lo, hi = get(lo_k)[p.start:p.end], get(hi_k)[p.start:p.end]
+            scale[off:off + n] = 0.5 * (hi - lo)
+            offset[off:off + n] = lo + 0.5 * (hi - lo)
+        else:
+            raise ValueError(f"embodiment {spec.name}: action part {p.name or p.key!r} uses {p.norm!r}, which the "
+                             "on-device de-normalisation does not support (only min_max, q01_q99, none)")
+        off += n
+    return scale, offset
+
+
+def _embodiment_tables(cfg: Config, stats_by_emb: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Per-slot (E, action_dim) de-normalisation tables for every embodiment the stats cover."""
+    from wam_jax.data import transforms
+
+    m = cfg.model.motion
+    scale = np.ones((m.num_embodiments, m.action_dim), np.float32)
+    offset = np.zeros((m.num_embodiments, m.action_dim), np.float32)
+    for name, stats in stats_by_emb.items():
+        spec = transforms.get_embodiment(name).with_normalization(cfg.data.normalization)
+        if not 0 <= spec.slot < m.num_embodiments:
+            raise ValueError(f"embodiment {name} has slot {spec.slot} outside model.motion.num_embodiments "
+                             f"{m.num_embodiments}")
+        scale[spec.slot], offset[spec.slot] = action_affine(spec, stats, m.action_dim)
+    return scale, offset
+
+
+def load_policy(checkpoint_dir: str, *, embodiment: str | None = None, max_batch: int = 8, seed: int = 0,
+                warmup: bool = False, step: int | None = None) -> Policy:
+    """Restore a policy from a training checkpoint directory (params, config, norm stats, prompts).
+
+    Args:
+      checkpoint_dir: a directory written by the training loop (``wam_jax.train.checkpoint``: the stage's
+        ``train.workdir``).
+      embodiment: embodiment spec name to serve (default: the config's ``data.embodiment``).
+      max_batch, seed: see :class:`Policy`.
+      warmup: compile every device batch size now (servers do; tests need not).
+      step: checkpoint step (default: the latest).
+    """
+    from pathlib import Path
+
+    from wam_jax.data import stats as stats_mod
+    from wam_jax.data import transforms
+    from wam_jax.train.checkpoint import load_for_inference
+
+    if not Path(checkpoint_dir).is_dir():
+        raise FileNotFoundError(f"checkpoint directory {checkpoint_dir} does not exist; pass the train.workdir "
+                                "of a finished stage (python -m experiments.stage3 prints it)")
+    cfg, params, extras = load_for_inference(checkpoint_dir, step=step)
+    table = extras.get("prompt_table")
+    if table is None:
+        raise FileNotFoundError(f"{checkpoint_dir} has no prompt table (prompt_table.*); it was not written by "
+                                "the training loop, or by an older version: re-save it with save_assets")
+    name = embodiment or cfg.data.embodiment
+    spec = transforms.get_embodiment(name).with_normalization(cfg.data.normalization)
+    raw_stats = extras.get("norm_stats")
+    if raw_stats is None:
+        raise FileNotFoundError(f"{checkpoint_dir} has no norm_stats.json: a stage-1 (video-only) checkpoint "
+                                "cannot act; pass a stage-2 or stage-3 checkpoint")
+    # load_for_inference returns {embodiment: {column: KeyStats}}; raw JSON (with "format") is parsed here
+    stats_by_emb = (stats_mod.stats_from_json(raw_stats, f"{checkpoint_dir}/norm_stats.json")
+                    if "format" in raw_stats else raw_stats)
+    if name not in stats_by_emb:
+        raise KeyError(f"{checkpoint_dir}/norm_stats.json has no stats for embodiment {name!r} (has "
+                       f"{sorted(stats_by_emb)}); pass embodiment= one of those")
+    scale, offset = _embodiment_tables(cfg, stats_by_emb)
+    stats = stats_by_emb[name]
+    state_fn, raw_dim = None, None
+    if len(spec.state_keys) == 1:
+        key = spec.state_keys[0]
+        raw_dim = spec.raw_state_dim
+
+        def state_fn(raw: np.ndarray, spec=spec, key=key, stats=stats) -> np.ndarray:
+            return spec.normalize_state({key: raw}, stats)[0]
+
+    policy = Policy.create(
+        cfg, params, table.prompts, np.asarray(table.table), action_scale=scale, action_offset=offset,
+        embodiment_id=spec.slot, state_fn=state_fn, raw_state_dim=raw_dim, max_batch=max_batch, seed=seed,
+        metadata={"checkpoint": str(Path(checkpoint_dir).absolute()), "step": extras.get("step"),
+                  "embodiment": name, "raw_action_dim": spec.raw_action_dim},
+    )
+    if warmup:
+        policy.warmup()
+    return policy
