@@ -1,0 +1,337 @@
+"""The training loop: ``run_stage(cfg, stage) -> checkpoint_dir`` and the ``experiments/stageN.py`` entry.
+
+One loop for every stage and scale (1 CPU to 16 hosts x 8 GPUs):
+
+  1. ``jax.distributed.initialize`` when the environment describes a multi-process job (sharding.py);
+  2. mesh from ``cfg.mesh``; the prompt table from the datasets' prompts; this host's data iterator;
+  3. :class:`Trainer`: abstract init (``jax.eval_shape``) -> logical-axis shardings -> jitted sharded init
+     (weights are created directly sharded) -> jitted step with in/out shardings and donated state;
+  4. resume from the latest complete checkpoint in ``train.workdir`` if there is one (params, optimizer,
+     step, RNG and the data-iterator state, so the data order continues exactly); otherwise
+     ``train.init_from`` (a previous stage's checkpoint dir) supplies the params; otherwise fresh init;
+  5. steps with a progress bar; metrics (loss, grad norm, lr, samples/s, tokens/s, MFU) to stdout,
+     TensorBoard and JSONL every ``train.log_every`` steps; async checkpoint every ``train.ckpt_every``;
+  6. a non-finite loss/gradient stops the run with the step and batch index (:class:`NonFiniteError`);
+     the step left the state unchanged and nothing after the last good checkpoint is written.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from wam_jax import configs
+from wam_jax.train import checkpoint as ckpt_lib
+from wam_jax.train import metrics as metrics_lib
+from wam_jax.train import optim, sharding
+from wam_jax.train import state as state_lib
+from wam_jax.train import step as step_lib
+
+log = logging.getLogger(__name__)
+
+
+class NonFiniteError(RuntimeError):
+    """Raised when a step's loss or gradient norm is NaN/inf; carries ``step`` and ``batch_index``."""
+
+    def __init__(self, step: int, batch_index: int, metrics: Mapping[str, float]):
+        self.step, self.batch_index, self.metrics = step, batch_index, dict(metrics)
+        super().__init__(
+            f"non-finite loss/gradient at step {step} (data batch index {batch_index}): "
+            + ", ".join(f"{k}={v:.4g}" for k, v in metrics.items())
+            + ". The state was left unchanged and no checkpoint was written after the last good one; "
+            "inspect that batch (e.g. NaN/inf in state/actions or extreme norm stats), or lower the "
+            "learning rate, then resume from the last checkpoint."
+        )
+
+
+# ------------------------------------------------------------------------------------- the model
+def build_model(cfg: configs.Config):
+    """``MotionWAM(cfg.model)`` with the train config's remat policy where the model takes one."""
+    from wam_jax.models.wam import MotionWAM
+
+    fields = {f.name for f in MotionWAM.__dataclass_fields__.values()} if hasattr(MotionWAM, "__dataclass_fields__") \
+        else set()
+    if "remat" in fields:
+        return MotionWAM(cfg.model, remat=cfg.train.remat)
+    return MotionWAM(cfg.model)
+
+
+def example_batch(cfg: configs.Config, batch_size: int, stage: int) -> dict[str, np.ndarray]:
+    """A random batch with the data pipeline's shapes (init, plans, benchmarks)."""
+    from wam_jax.models.wam import dummy_batch
+
+    return dummy_batch(cfg.model, batch_size, stage=stage)
+
+
+def model_batch_keys(stage: int) -> tuple[str, ...]:
+    base = ("frames", "prompt_id")
+    return base if stage == 1 else base + ("state", "state_mask", "actions", "action_mask", "embodiment_id")
+
+
+def select_batch(batch: Mapping[str, Any], stage: int, *, where: str = "batch") -> dict[str, np.ndarray]:
+    """The keys the stage's step consumes (others, e.g. episode indices, stay on the host)."""
+    keys = model_batch_keys(stage)
+    missing = [k for k in keys if k not in batch]
+    if missing:
+        raise KeyError(f"{where} for stage {stage} is missing {missing}; has {sorted(batch)} "
+                       "(the stage-2/3 loader must add state/actions/masks/embodiment_id)")
+    return {k: np.asarray(batch[k]) for k in keys}
+
+
+# ------------------------------------------------------------------------------------- the trainer
+class Trainer:
+    """Everything compiled for one (config, stage, mesh): shardings, init, step.
+
+    Attributes: ``model``, ``tx``, ``schedules``, ``abstract_state`` (ShapeDtypeStructs with shardings),
+    ``state_shardings``, ``param_logical`` (boxed abstract params), ``table_spec``.
+    """
+
+    def __init__(self, cfg: configs.Config, stage: int, mesh, table_spec: jax.ShapeDtypeStruct,
+                 model=None):
+        self.cfg, self.stage, self.mesh = cfg, stage, mesh
+        self.model = build_model(cfg) if model is None else model
+        self.table_spec = table_spec
+        ex = example_batch(cfg, 1, 2)
+        ex_rows = jnp.zeros((1, *table_spec.shape[1:]), table_spec.dtype)
+
+        def init_variables(rng):
+            return self.model.init_all(rng, ex, ex_rows)
+
+        boxed = jax.eval_shape(init_variables, jax.random.PRNGKey(0))["params"]
+        self.param_logical = boxed
+        abstract_params = nn.unbox(boxed)
+        stage_cfg = cfg.train.stage(stage)
+        self.tx, self.schedules = optim.make_optimizer(cfg.train, stage_cfg, stage, abstract_params)
+        ema_groups = optim.trainable_groups(stage) if cfg.train.ema_decay > 0 else ()
+
+        def init_state(rng):
+            params = nn.unbox(init_variables(rng)["params"])
+            return state_lib.create(params, self.tx, rng, ema_groups=ema_groups)
+
+        self._init_state = init_state
+        abstract = jax.eval_shape(init_state, jax.random.PRNGKey(0))
+        p_sh = sharding.param_shardings(boxed, mesh, min_bytes=cfg.mesh.min_shard_bytes)
+        rep = sharding.replicated(mesh)
+        self.state_shardings = state_lib.TrainState(
+            step=rep, params=p_sh,
+            opt_state=sharding.opt_state_shardings(abstract.opt_state, abstract.params, p_sh, mesh),
+            ema={k: p_sh[k] for k in abstract.ema}, rng=rep,
+        )
+        self.abstract_state = jax.tree.map(lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s),
+                                           abstract, self.state_shardings)
+        self.step_fn = step_lib.make_train_step(self.model, cfg, stage, self.tx, self.schedules, mesh=mesh)
+        self._jit_step = None
+        self._batch_spec = None
+
+    def init(self, rng) -> state_lib.TrainState:
+        """Fresh state, created directly with its shardings."""
+        return jax.jit(self._init_state, out_shardings=self.state_shardings)(rng)
+
+    def load_params(self, source: str, state: state_lib.TrainState) -> state_lib.TrainState:
+        """Replace ``state.params`` by the params of a previous stage's checkpoint dir (``--init-from``)."""
+        path = Path(source)
+        if (path / ckpt_lib.CKPT_SUBDIR).is_dir():
+            ck = ckpt_lib.Checkpointer(path, read_only=True, async_save=False)
+            try:
+                params = ck.restore_params(self.abstract_state.params)
+            except Exception as e:  # noqa: BLE001 - re-raised with the fix
+                raise ValueError(
+                    f"--train.init-from {source}: its params do not match this model ({type(e).__name__}: "
+                    f"{str(e)[:400]}); the checkpoint must come from the same model config") from e
+            finally:
+                ck.close()
+            return state.replace(params=params)
+        converted = _load_converted(path, self.abstract_state.params)
+        if converted is not None:
+            return state.replace(params=converted)
+        raise FileNotFoundError(
+            f"--train.init-from {source}: neither a wam_jax checkpoint dir (no {ckpt_lib.CKPT_SUBDIR}/ "
+            "inside) nor converted Cosmos weights; pass the previous stage's train.workdir or the "
+            "output of the converter in wam_jax/convert")
+
+    def jitted(self, batch_spec: Mapping[str, Any]):
+        spec = {k: (tuple(v.shape), str(v.dtype)) for k, v in batch_spec.items()}
+        if self._jit_step is None or spec != self._batch_spec:
+            self._batch_spec = spec
+            self._jit_step = step_lib.jit_train_step(self.step_fn, self.mesh, self.state_shardings, batch_spec)
+        return self._jit_step
+
+    def lower(self, batch_spec: Mapping[str, jax.ShapeDtypeStruct]):
+        """AOT-lower the step on abstract inputs (plans)."""
+        rng = jax.ShapeDtypeStruct((2,), jnp.uint32)
+        return self.jitted(batch_spec).lower(self.abstract_state, dict(batch_spec), rng, self.table_spec)
+
+
+def _load_converted(path: Path, abstract_params):
+    """Converted Cosmos weights via ``wam_jax.convert`` (VIDEO's importer), when it offers a loader."""
+    try:
+        from wam_jax import convert
+    except ImportError:
+        return None
+    loader = getattr(convert, "load_converted_params", None)
+    if loader is None:
+        return None
+    return loader(str(path), abstract_params)
+
+
+# ------------------------------------------------------------------------------------ data plumbing
+def _prompt_table(cfg: configs.Config, stage: int, data_factory):
+    from wam_jax.models.text import build_prompt_table
+
+    if data_factory is not None and hasattr(data_factory, "prompts"):
+        prompts = list(data_factory.prompts)
+    else:
+        from wam_jax.data.loader import collect_prompts
+
+        prompts = collect_prompts(stage_roots(cfg, stage))
+    if not prompts:
+        raise ValueError(f"stage {stage}: the datasets {stage_roots(cfg, stage)} hold no task prompts")
+    cache = cfg.model.text.cache_path or None
+    return build_prompt_table(prompts, cfg.model.text, cache) if cache else build_prompt_table(prompts, cfg.model.text)
+
+
+def stage_roots(cfg: configs.Config, stage: int) -> list[str]:
+    d = cfg.data
+    return [{1: d.stage1_dataset, 2: d.stage2_dataset, 3: d.dataset}[stage]]
+
+
+def _make_data(cfg, stage, prompts, data_factory):
+    if data_factory is not None:
+        return data_factory(cfg, stage, prompts, process_index=jax.process_index(),
+                            process_count=jax.process_count())
+    from wam_jax.data.loader import make_iterator
+
+    return make_iterator(cfg, stage, prompts, process_index=jax.process_index(), process_count=jax.process_count())
+
+
+def _norm_stats(stage: int, data_iter):
+    """The iterator's ``norm_stats`` ({embodiment: {column: KeyStats}}), saved with every checkpoint."""
+    if stage == 1:
+        return None
+    return getattr(data_iter, "norm_stats", None)
+
+
+# ------------------------------------------------------------------------------------------- the loop
+def run_stage(cfg: configs.Config, stage: int, *, data_factory: Callable | None = None,
+              max_steps: int | None = None, model=None) -> str:
+    """Train ``stage`` to ``cfg.train.stageN.steps`` (or ``max_steps`` this call); returns the checkpoint dir.
+
+    ``data_factory(cfg, stage, prompts, process_index=, process_count=)`` replaces
+    ``wam_jax.data.loader.make_iterator`` (tests/benchmarks); it may carry ``prompts`` and ``norm_stats``.
+    """
+    sharding.initialize_distributed()
+    tc = cfg.train
+    sc = tc.stage(stage)
+    workdir = Path(tc.workdir).absolute()
+    mesh = sharding.make_mesh(cfg.mesh)
+    table = _prompt_table(cfg, stage, data_factory)
+    table_arr = jax.device_put(jnp.asarray(table.table), sharding.replicated(mesh))
+    trainer = Trainer(cfg, stage, mesh, jax.ShapeDtypeStruct(table_arr.shape, table_arr.dtype), model=model)
+    data_iter = _make_data(cfg, stage, list(table.prompts), data_factory)
+    if tc.ckpt_every < 1:
+        raise ValueError(f"train.ckpt_every must be >= 1, got {tc.ckpt_every}")
+    ck = ckpt_lib.Checkpointer(workdir, keep=tc.keep_checkpoints)
+
+    if ck.latest_step() is not None:
+        state, meta, data_state = ck.restore(trainer.abstract_state)
+        if meta.get("stage", stage) != stage:
+            raise ValueError(f"{workdir} holds a stage-{meta.get('stage')} run; use a fresh train.workdir "
+                             f"for stage {stage} and pass the old one as --train.init-from")
+        if data_state is None:
+            raise FileNotFoundError(f"{workdir}: checkpoint step {int(state.step)} has no data-iterator state "
+                                    f"for process {jax.process_index()}; cannot resume the data order exactly")
+        data_iter.set_state(data_state)
+        print(f"[train] resumed stage {stage} from {workdir} at step {int(state.step)}", flush=True)
+    else:
+        state = trainer.init(jax.random.PRNGKey(tc.seed))
+        if tc.init_from:
+            state = trainer.load_params(tc.init_from, state)
+            print(f"[train] stage {stage}: params initialised from {tc.init_from}", flush=True)
+    ckpt_lib.save_assets(workdir, cfg, norm_stats=_norm_stats(stage, data_iter), prompt_table=table,
+                         motion_vocab=getattr(data_iter, "motion_vocab", None))
+
+    start = int(state.step)
+    end = sc.steps if max_steps is None else min(sc.steps, start + max_steps)
+    n_dev = jax.device_count()
+    peak = metrics_lib.peak_flops(jax.devices()[0].device_kind, cfg.model.compute_dtype)
+    flops = metrics_lib.train_flops_per_sample(cfg, stage).total  # VAE excluded from the live MFU
+    tokens = metrics_lib.tokens_per_sample(cfg)
+    meta = {"stage": stage, "config": configs.to_dict(cfg)}
+    writer = _writer(workdir)
+    from wam_jax.log import progress
+
+    bar = progress(total=end - start, desc=f"stage {stage}", initial=0) if jax.process_index() == 0 else None
+    t_last, n_since = time.perf_counter(), 0
+    try:
+        for s in range(start, end):
+            raw = next(data_iter)
+            host = select_batch(raw, stage, where=f"data batch {s}")
+            _check_prompt_ids(host["prompt_id"], table_arr.shape[0], s)
+            gbatch = sharding.host_batch_to_global(host, mesh)
+            rng = jax.random.fold_in(state.rng, s)
+            state, m = trainer.jitted(gbatch)(state, gbatch, rng, table_arr)
+            n_since += 1
+            finite = bool(m["finite"])  # one scalar sync per step: the guard must see every step
+            if not finite:
+                raise NonFiniteError(s, s, {k: float(v) for k, v in m.items()})
+            if _debug_kill_step() == s + 1:
+                os.kill(os.getpid(), 9)  # test hook: behave exactly like an external kill -9
+            if (s + 1) % tc.log_every == 0 or s + 1 == end:
+                vals = {k: float(v) for k, v in m.items()}
+                dt = (time.perf_counter() - t_last) / max(n_since, 1)
+                gb = host["frames"].shape[0] * jax.process_count()
+                vals.update({k: v for k, v in metrics_lib.throughput(dt, gb, flops, n_dev, peak, tokens).items()
+                             if k in ("step_time_s", "samples_per_s", "tokens_per_s", "mfu") and math.isfinite(v)})
+                if writer is not None:
+                    writer.write(s + 1, vals)
+                t_last, n_since = time.perf_counter(), 0
+            if (s + 1) % tc.ckpt_every == 0 or s + 1 == end:
+                ck.save(s + 1, state, data_state=data_iter.get_state(), meta=meta)
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+        ck.close()
+        if writer is not None:
+            writer.close()
+    return str(workdir)
+
+
+def _debug_kill_step() -> int | None:
+    v = os.environ.get("WAM_DEBUG_SIGKILL_AT_STEP")
+    return int(v) if v else None
+
+
+def _check_prompt_ids(ids: np.ndarray, n: int, step: int) -> None:
+    if ids.size and (ids.min() < 0 or ids.max() >= n):
+        raise ValueError(f"data batch {step}: prompt_id out of range [0, {n}) (got {ids.min()}..{ids.max()}); "
+                         "the loader and the prompt table disagree on the prompt list")
+
+
+def _writer(workdir: Path):
+    if jax.process_index() != 0:
+        return None
+    from wam_jax.log import MetricWriter
+
+    return MetricWriter(str(workdir))
+
+
+def main_stage(stage: int, argv: list[str] | None = None) -> str:
+    """Entry point of ``python -m experiments.stageN [--config NAME] [overrides]``."""
+    from wam_jax.cli import parse_config
+
+    cfg = parse_config(argv, default_preset="tiny", description=f"Train MotionWAM stage {stage}.")
+    out = run_stage(cfg, stage)
+    print(f"[train] stage {stage} checkpoint dir: {out}", flush=True)
+    return out
