@@ -560,8 +560,17 @@ class LeRobotWriter:
         ep_file.parent.mkdir(parents=True)
         pq.write_table(pa.Table.from_pylist(rows), ep_file)
         tasks = sorted(self.tasks.items(), key=lambda kv: kv[1])
-        pq.write_table(pa.table({"task_index": [i for _, i in tasks], "task": [t for t, _ in tasks]}),
-                       self.root / "meta/tasks.parquet")
+        table = pa.table({"task_index": pa.array([i for _, i in tasks], pa.int64()), "task": [t for t, _ in tasks]})
+        # lerobot reads this with pandas and expects the task string as the DataFrame index
+        pandas_meta = {"index_columns": ["task"], "column_indexes": [
+            {"name": None, "field_name": None, "pandas_type": "unicode", "numpy_type": "object",
+             "metadata": {"encoding": "UTF-8"}}], "columns": [
+            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64",
+             "metadata": None},
+            {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", "metadata": None}],
+            "attributes": {}, "creator": {"library": "pyarrow", "version": pa.__version__}}
+        table = table.replace_schema_metadata({"pandas": json.dumps(pandas_meta)})
+        pq.write_table(table, self.root / "meta/tasks.parquet")
 
 
 def _episode_stats(columns: dict, videos: dict, n: int, fps: float) -> dict:
