@@ -99,3 +99,66 @@ def test_stride_in_seconds(tiny_cfg, prompts):
     it = make_iterator(cfg, 2, prompts, batch_size=1)
     strides = {s["name"]: s["stride"] for s in it.info["sources"]}
     assert strides == {"g1_sim": 3, "arm7_sim": 2}  # 50 fps and 30 fps sources, ~0.06 s
+
+
+def test_mixture_weights_respected(tiny_cfg, prompts, default_data):
+    from wam_jax.data.mixture import Source
+
+    srcs = [Source("g1", str(default_data / "stage2" / "g1_sim"), 0.8, embodiment="g1_sim"),
+            Source("arm", str(default_data / "stage2" / "arm7_sim"), 0.2, embodiment="arm7_sim")]
+    it = make_iterator(tiny_cfg, 2, prompts, batch_size=20, sources=srcs)
+    ids = np.concatenate([next(it)["embodiment_id"] for _ in range(5)])
+    assert abs((ids == 0).mean() - 0.8) <= 0.02
+
+
+def test_relative_action_parts_zero_padded(tiny_cfg, prompts, default_data):
+    """Past the episode end absolute parts repeat the last action, relative parts are zero."""
+    from wam_jax.data.loader import SampleBuilder, Window, build_dataset
+    from wam_jax.data.mixture import Source
+    from wam_jax.data.transforms import EmbodimentSpec, Part, register_embodiment
+
+    try:
+        spec = register_embodiment(EmbodimentSpec(
+            "arm7_rel_test", 3, state=(Part("observation.state", 0, 8, "none"),),
+            action=(Part("action", 0, 7, "none", "delta_q", relative=True), Part("action", 7, 8, "none", "grip"))))
+    except ValueError:  # already registered by an earlier run in this process
+        from wam_jax.data.transforms import get_embodiment
+
+        spec = get_embodiment("arm7_rel_test")
+    src = [Source("arm", str(default_data / "stage2" / "arm7_sim"), 1.0, embodiment="arm7_rel_test")]
+    _, _, stats, specs = build_dataset(tiny_cfg, 2, prompts, batch_size=1, sources=src)
+    ds = LeRobotDataset(default_data / "stage2" / "arm7_sim")
+    sb = SampleBuilder(2, [ds], [Window(9, 2, 16, 32)], ["observation.images.ego"], [spec], stats,
+                       {p: i for i, p in enumerate(prompts)})
+    L = ds.episode(1).length
+    s = sb((0, 1, L - 3))
+    raw = ds.episode_columns(1)["action"]
+    np.testing.assert_allclose(s["actions"][:3, :8], raw[L - 3:])  # real steps
+    assert not s["actions"][3:, :7].any()  # relative: zeros past the end
+    np.testing.assert_allclose(s["actions"][3:, 7], raw[L - 1, 7])  # absolute: last value repeated
+    assert s["embodiment_id"] == 3
+
+
+def test_v30_dataset_through_loader(tiny_cfg, tmp_path):
+    from wam_jax.data.synthetic import write_g1_dataset
+
+    root = write_g1_dataset(tmp_path / "v3", episodes=2, length=30, size=32, version="v3.0")
+    cfg = replace(tiny_cfg, data=replace(tiny_cfg.data, dataset=str(root)))
+    b = next(make_iterator(cfg, 3, collect_prompts([root]), batch_size=4))
+    assert b["frames"].shape == (4, 9, 32, 32, 3) and b["actions"].shape == (4, 16, 66)
+
+
+def test_worker_process_same_batches(tiny_cfg, prompts):
+    """Reading in a grain worker process (pickled SampleBuilder, readers re-opened there) gives exactly the
+    batches of in-process reading (one worker reads every element, in order)."""
+    cfg = replace(tiny_cfg, data=replace(tiny_cfg.data, num_workers=1))
+    ref = make_iterator(tiny_cfg, 2, prompts, batch_size=2)
+    mp = make_iterator(cfg, 2, prompts, batch_size=2)
+    try:
+        for _ in range(3):
+            a, b = next(ref), next(mp)
+            for k in a:
+                np.testing.assert_array_equal(a[k], b[k])
+        assert "grain" in mp.get_state()
+    finally:
+        mp.close()

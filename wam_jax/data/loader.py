@@ -42,7 +42,9 @@ def collect_prompts(dataset_roots, *, include_empty: bool = False) -> list[str]:
         r = Path(r)
         roots = [r] if is_dataset(r) else (sorted(d for d in r.iterdir() if is_dataset(d)) if r.is_dir() else [])
         if not roots:
-            raise FileNotFoundError(f"collect_prompts: {r} is neither a LeRobot dataset nor a folder of them")
+            why = "does not exist" if not r.exists() else "is neither a LeRobot dataset nor a folder of them"
+            raise FileNotFoundError(f"collect_prompts: {r} {why}; build the default data with "
+                                    "`python -m experiments.make_default_data` or fix the dataset path")
         for d in roots:
             prompts.update(LeRobotDataset(d).tasks.values())
     return sorted(prompts)
@@ -163,6 +165,24 @@ def _embodiment_for(ds: LeRobotDataset, src: Source, cfg) -> EmbodimentSpec:
     return spec.with_normalization(cfg.data.normalization)
 
 
+def check_spec(ds: LeRobotDataset, spec: EmbodimentSpec) -> None:
+    """Every column the spec reads exists in the dataset with enough dims (from meta/info.json), so a
+    mismatched dataset fails before training starts, naming dataset, key and spec."""
+    for what, parts in (("state", spec.state), ("action", spec.action)):
+        for p in parts:
+            try:
+                col, sl = ds.resolve_key(p.key)
+            except DatasetError as e:
+                raise DatasetError(f"{e} (embodiment {spec.name} {what} part {p.name or p.key!r})") from e
+            dim = ds.feature_dim(col) if sl is None else sl.stop - sl.start
+            if dim < p.end:
+                raise DatasetError(
+                    f"dataset {ds.root}: {what} key {p.key!r} has {dim} dims (meta/info.json shape "
+                    f"{ds.features[col].get('shape')}) but embodiment {spec.name} part {p.name or p.key!r} reads "
+                    f"[{p.start}, {p.end}); tag the dataset with the right embodiment (meta/info.json "
+                    "'embodiment') or fix the spec")
+
+
 def build_dataset(cfg, stage: int, prompts, *, process_index: int = 0, process_count: int = 1,
                   batch_size: int | None = None, sources: list[Source] | None = None):
     """The grain IterDataset for ``stage`` plus its info, norm stats and embodiment specs."""
@@ -184,6 +204,8 @@ def build_dataset(cfg, stage: int, prompts, *, process_index: int = 0, process_c
         if spec is not None and spec.slot >= cfg.model.motion.num_embodiments:
             raise ValueError(f"dataset {ds.root}: embodiment {spec.name} has slot {spec.slot} >= "
                              f"model.motion.num_embodiments {cfg.model.motion.num_embodiments}")
+        if spec is not None:
+            check_spec(ds, spec)
         preferred = cfg.data.video_key or (spec.video_key if spec else None) or \
             (get_embodiment(ds.embodiment).video_key if ds.embodiment else None)
         vkey = ds.video_key_for(preferred)

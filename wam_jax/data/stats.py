@@ -205,3 +205,22 @@ def dataset_stats_cached(ds, embodiment: str) -> dict[str, KeyStats]:
             if embodiment in loaded:
                 return loaded[embodiment]
     return compute_dataset_stats(ds)
+
+
+def main_compute_stats(dataset, *, embodiment: str | None = None, out=None):
+    """What ``python -m experiments.compute_stats`` does: stats of every float column of ``dataset``,
+    written as JSON under ``{embodiment: {column: stats}}`` plus the dataset's total frame count."""
+    from wam_jax.data.lerobot import LeRobotDataset
+
+    ds = LeRobotDataset(dataset)
+    emb = embodiment or ds.embodiment or ds.name
+    stats = compute_dataset_stats(ds)
+    if not stats:
+        raise ValueError(f"dataset {ds.root}: no float columns to compute statistics of")
+    d = stats_to_json({emb: stats})
+    d["total_frames"] = ds.num_frames
+    d["dataset"] = str(ds.root)
+    path = Path(out) if out else ds.root / "meta" / STATS_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(d, indent=1))
+    return path, stats, warn_degenerate(stats, f"dataset {ds.root}")

@@ -98,6 +98,7 @@ def g1_episode(rng: np.random.Generator, task: str, length: int, size: int) -> d
         bob = 1.5 * np.sin(phase) if abs(a[0]) > 0.1 else 0.0
         frames.append(render_view(canvas, x, y + bob + 60 * (0.75 - height), size, grip[0]))
         gravity = np.array([0.1 * a[1], 0.1 * a[0], -1.0])
+        gravity /= np.linalg.norm(gravity)  # a unit vector, tilted by the commanded motion
         states.append(np.concatenate([q, grip, gravity, [height]]))
         # dynamics: the next camera pose and state follow from this step's action
         y -= speed
