@@ -295,3 +295,38 @@ class MotionDiT(nn.Module):
         """(B, H, 66) noisy actions, (B,) flow time, (B, 64) state, (B, L, Dv) features, (B,) ids -> (B, H, 66)."""
         ctx = self.context(state, video_features, embodiment_id)
         return self.velocity(ctx, noisy_actions, t, deterministic)
+
+
+# ------------------------------------------------------------------------------------ param counts
+PROJECTOR_GROUPS = {
+    "state_encoder": ("state_enc1", "state_enc2"),
+    "action_encoder": ("action_enc1", "action_enc2", "action_enc3"),
+    "decoder": ("decoder1", "decoder2"),
+}
+
+
+def param_breakdown(params: dict, num_embodiments: int) -> dict[str, int]:
+    """Parameter counts of a Motion DiT params tree (arrays or ShapeDtypeStructs), by module.
+
+    Keys: ``trunk`` (blocks + timestep MLP + final AdaLN + 768->2560 projection), ``position_table``,
+    per-embodiment ``<group>_per_slot`` and ``<group>_all_slots`` for the state encoder, action encoder
+    and decoder, ``total_one_slot`` (the DiT4DiT-sized head, ~163M at DiT-B) and ``total``.
+    """
+    def count(tree) -> int:
+        return int(sum(math.prod(x.shape) for x in jax.tree.leaves(tree)))
+
+    params = nn.unbox(params)
+    out: dict[str, int] = {}
+    proj_keys = {k for ks in PROJECTOR_GROUPS.values() for k in ks}
+    trunk = {k: v for k, v in params.items() if k not in proj_keys and k != "pos_embed"}
+    out["trunk"] = count(trunk)
+    out["position_table"] = count(params["pos_embed"])
+    one = out["trunk"] + out["position_table"]
+    for group, keys in PROJECTOR_GROUPS.items():
+        n = count({k: params[k] for k in keys})
+        out[f"{group}_all_slots"] = n
+        out[f"{group}_per_slot"] = n // num_embodiments
+        one += n // num_embodiments
+    out["total_one_slot"] = one
+    out["total"] = count(params)
+    return out

@@ -1,0 +1,400 @@
+"""MotionWAM: the Video DiT, Wan VAE, text encoder and Motion DiT composed into one linen module.
+
+Inference (:meth:`MotionWAM.sample_actions`, one call per action chunk; B batch)::
+
+    frame t0 uint8 (B, H, W, 3) --VAE encode (one frame)--> cond latent (B, 1, h, w, 16)
+    future latents (B, T-1, h, w, 16) = N(0, I) at net time feature_sigma (~200/201), cond at 1e-4, mask 1
+    --Video DiT, stopped after hook_block--> features (B, T*(h/2)*(w/2), 2048)
+    --Motion DiT, 4 Euler steps from t = 1--> normalised action chunk (B, H, 66)
+
+With ``wam.future_flow_steps = N > 1`` the future latents are first denoised by N - 1 full Video-DiT
+Euler steps (sigma_f -> sigma_f / N) and the features are read on the N-th pass (the iterative regime
+of Cosmos-Policy-like WAMs).
+
+Training (:meth:`MotionWAM.loss`):
+  * video FM loss: a full pass on ``x_t = (1 - t) x0 + t z`` over the future latents, t ~ U(0, 1) per
+    sample, the conditioning frame pinned to its clean latent (net time 1e-4, mask 1) and its velocity
+    replaced by the exact one (so only future frames contribute); mean over future latent elements.
+  * motion FM loss (stages 2, 3): features from the hooked feature pass; the motion head sees each
+    sample ``repeats`` times with fresh Beta-time and noise; masked global mean over valid action dims.
+    The motion loss reaches the Video DiT through the features unless ``wam.detach_video_features``.
+  * stage 1: video loss only; stages 2/3: ``motion_loss_weight * motion + video_loss_weight * video``.
+
+The VAE is frozen (its encoder output is stop-gradiented). Dropout needs ``rngs={"dropout": key}`` in
+``apply`` when ``deterministic=False``; all sampling noise comes from the explicit ``rng`` arguments.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from wam_jax import flow
+from wam_jax.configs import ModelConfig
+from wam_jax.models.motion_dit import MotionDiT
+from wam_jax.models.text import TextEncoder
+from wam_jax.models.vae import WanVAE, frames_to_unit
+from wam_jax.models.video_dit import VideoDiT
+
+Array = jax.Array
+PARAM_KEYS = ("video", "vae", "text", "motion")
+MOTION_KEYS = ("state", "actions", "action_mask", "embodiment_id")
+
+
+def num_latent_frames(num_frames: int) -> int:
+    """Causal Wan VAE: 1 + (F - 1) // 4 latent frames for F pixel frames (F = 1 + 4k)."""
+    if num_frames < 1 or (num_frames - 1) % 4:
+        raise ValueError(f"wam.num_frames must be 1 + 4k for the causal VAE, got {num_frames}")
+    return 1 + (num_frames - 1) // 4
+
+
+class MotionWAM(nn.Module):
+    """The composed model. Params top-level keys: ``video``, ``vae``, ``text``, ``motion``."""
+
+    cfg: ModelConfig
+
+    def setup(self):
+        c = self.cfg
+        dtype = jnp.dtype(c.compute_dtype)
+        self.video = VideoDiT(c.video, dtype)
+        self.vae = WanVAE(c.vae, dtype)
+        self.text = TextEncoder(c.text, c.video.text_embed_dim)
+        self.motion = MotionDiT(c.motion, dtype)
+
+    # ------------------------------------------------------------------------------------ helpers
+    @property
+    def _latent_shape(self) -> tuple[int, int, int]:
+        """(T, h, w) latent grid of one training window."""
+        w = self.cfg.wam
+        side = w.image_size // 8
+        return num_latent_frames(w.num_frames), side, side * w.num_views
+
+    def _frame_inputs(self, cond: Array, future: Array, t_future: Array) -> tuple[Array, Array, Array]:
+        """Concatenate cond (B, nc, ...) and future (B, nf, ...) latents; per-frame mask and net time."""
+        b, nc = cond.shape[:2]
+        nf = future.shape[1]
+        latents = jnp.concatenate([cond.astype(jnp.float32), future.astype(jnp.float32)], axis=1)
+        mask = jnp.concatenate([jnp.ones((b, nc)), jnp.zeros((b, nf))], axis=1).astype(jnp.float32)
+        t_f = jnp.broadcast_to(jnp.asarray(t_future, jnp.float32).reshape(-1, 1), (b, nf))
+        times = jnp.concatenate([jnp.full((b, nc), self.cfg.wam.cond_frame_time, jnp.float32), t_f], axis=1)
+        return latents, mask, times
+
+    def encode_frames(self, frames: Array) -> Array:
+        """uint8 (B, F, H, W, 3) -> normalised latent mean (B, 1 + (F-1)//4, H/8, W/8, 16), no gradient."""
+        return jax.lax.stop_gradient(self.vae.encode(frames_to_unit(frames)))
+
+    def text_embeddings(self, prompt_rows: Array) -> Array:
+        """Prompt-table rows -> (B, N, text_embed_dim) embeddings for the Video DiT's cross-attention."""
+        return self.text(prompt_rows)
+
+    def video_features(self, cond: Array, text_emb: Array, rng: Array) -> Array:
+        """Hooked feature pass: cond latents (B, nc, h, w, 16) -> (B, L, model_channels) block activations.
+
+        Future latents start as pure N(0, I) noise at net time ``feature_sigma``; with
+        ``future_flow_steps = N > 1`` they are first denoised N - 1 Euler steps by full passes.
+        """
+        w = self.cfg.wam
+        b, nc, h, wd, ch = cond.shape
+        nf = self._latent_shape[0] - nc
+        if nf < 1:
+            raise ValueError(f"wam.num_frames={w.num_frames} leaves no future latent frame after "
+                             f"{nc} conditioning frame(s)")
+        x = jax.random.normal(rng, (b, nf, h, wd, ch), jnp.float32)
+        n = w.future_flow_steps
+        if n < 1:
+            raise ValueError(f"wam.future_flow_steps must be >= 1, got {n}")
+        times = [w.feature_sigma * (1.0 - i / n) for i in range(n)]
+        for i in range(n - 1):
+            lat, mask, tt = self._frame_inputs(cond, x, jnp.full((b,), times[i]))
+            v = self.video(lat, mask, tt, text_emb)
+            x = x - (times[i] - times[i + 1]) * v[:, nc:]
+        lat, mask, tt = self._frame_inputs(cond, x, jnp.full((b,), times[-1]))
+        return self.video.features(lat, mask, tt, text_emb)
+
+    # ---------------------------------------------------------------------------------- inference
+    def sample_actions(self, frames_t0: Array, state: Array, prompt_rows: Array, embodiment_id: Array,
+                       rng: Array, action_mask: Array | None = None, round_tokens: bool = False) -> Array:
+        """One action chunk per sample.
+
+        Args:
+          frames_t0: uint8 (B, H, W, 3) current egocentric frame (views side by side on W).
+          state: (B, state_dim) normalised proprio (zero-padded).
+          prompt_rows: (B, ...) rows of the prompt table (see ``wam_jax.models.text``).
+          embodiment_id: (B,) int32 slot of each sample's embodiment projectors.
+          rng: PRNG key for the future-latent noise and the action noise.
+          action_mask: optional (B, H, A) / (A,) validity mask of the embodiment's action dims (padded
+            dims are held at zero, as in training); None = all dims valid.
+          round_tokens: snap the 64 motion-token values to the FSQ grid (only meaningful when the
+            action normalisation is the identity on the token dims; the policy rounds after
+            un-normalising instead).
+
+        Returns:
+          (B, H, action_dim) f32 normalised action chunk.
+        """
+        c = self.cfg
+        if frames_t0.ndim != 4 or frames_t0.shape[-1] != 3:
+            raise ValueError(f"frames_t0 must be uint8 (B, H, W, 3), got {frames_t0.shape}")
+        if c.wam.num_cond_latent_frames != 1:
+            raise ValueError("sample_actions encodes one conditioning frame; set wam.num_cond_latent_frames=1 "
+                             f"(got {c.wam.num_cond_latent_frames})")
+        k_feat, k_act = jax.random.split(rng)
+        cond = self.encode_frames(frames_t0[:, None])  # (B, 1, h, w, 16)
+        feats = self.video_features(cond, self.text_embeddings(prompt_rows), k_feat)
+        ctx = self.motion.context(state, feats, embodiment_id)
+        actions = self.motion.sample(ctx, k_act, action_mask)
+        if round_tokens:
+            from wam_jax.motion_tokens import TOKEN_SLICE, quantize
+
+            actions = actions.at[..., TOKEN_SLICE].set(quantize(actions[..., TOKEN_SLICE]))
+        return actions
+
+    # ------------------------------------------------------------------------------------- losses
+    def video_loss(self, latents: Array, text_emb: Array, rng: Array) -> tuple[Array, dict]:
+        """Video FM loss on clean latents (B, T, h, w, 16); the first ``num_cond_latent_frames`` are cond."""
+        nc = self.cfg.wam.num_cond_latent_frames
+        cond, x0 = latents[:, :nc], latents[:, nc:]
+        k_t, k_z = jax.random.split(rng)
+        t = flow.sample_uniform_time(k_t, (latents.shape[0],))
+        z = jax.random.normal(k_z, x0.shape, jnp.float32)
+        lat, mask, tt = self._frame_inputs(cond, flow.interpolate(x0, z, t), t)
+        v = self.video(lat, mask, tt, text_emb)
+        # conditioning frames: the exact velocity replaces the prediction (zero loss there).
+        loss = flow.masked_mse(v[:, nc:], flow.velocity_target(x0, z))
+        return loss, {"video_t_mean": jnp.mean(t)}
+
+    def motion_loss(self, feats: Array, batch: dict, rng: Array, repeats: int,
+                    deterministic: bool) -> tuple[Array, dict]:
+        """Motion FM loss: features (B, L, Dv), batch state/actions/action_mask/embodiment_id, r repeats."""
+        ctx = self.motion.context(jnp.asarray(batch["state"], jnp.float32), feats,
+                                  jnp.asarray(batch["embodiment_id"], jnp.int32))
+        return self.motion.loss(ctx, jnp.asarray(batch["actions"], jnp.float32), jnp.asarray(batch["action_mask"]),
+                                rng, repeats, deterministic)
+
+    def loss(self, batch: dict, prompt_rows: Array, stage: int, rng: Array, repeats: int = 1,
+             deterministic: bool = False) -> tuple[Array, dict]:
+        """Training loss of ``stage`` (1: video only; 2/3: motion + video) and a metrics dict.
+
+        ``batch``: the data pipeline's dict (``frames`` uint8 (B, F, H, W, 3); stages 2/3 also ``state``,
+        ``actions``, ``action_mask``, ``embodiment_id``); ``prompt_rows``: gathered prompt-table rows.
+        """
+        w = self.cfg.wam
+        frames = batch["frames"]
+        if frames.ndim != 5 or frames.shape[1] != w.num_frames:
+            raise ValueError(f"batch['frames'] must be uint8 (B, F={w.num_frames}, H, W, 3), got {frames.shape}")
+        return self.loss_from_latents(self.encode_frames(frames), prompt_rows, batch, stage, rng, repeats,
+                                      deterministic)
+
+    def loss_from_latents(self, latents: Array, prompt_rows: Array, batch: dict, stage: int, rng: Array,
+                          repeats: int = 1, deterministic: bool = False) -> tuple[Array, dict]:
+        """:meth:`loss` after the (frozen) VAE: ``latents`` (B, T, h, w, 16) clean normalised latents."""
+        if stage not in (1, 2, 3):
+            raise ValueError(f"stage must be 1, 2 or 3, got {stage}")
+        w = self.cfg.wam
+        k_video, k_feat, k_motion = jax.random.split(rng, 3)
+        text_emb = self.text_embeddings(prompt_rows)
+        v_loss, metrics = self.video_loss(latents, text_emb, k_video)
+        metrics["video_loss"] = v_loss
+        if stage == 1:
+            metrics["loss"] = v_loss
+            return v_loss, metrics
+        missing = [k for k in MOTION_KEYS if k not in batch]
+        if missing:
+            raise KeyError(f"stage {stage} batch is missing {missing} (the stage-2/3 loader adds them)")
+        feats = self.video_features(latents[:, :w.num_cond_latent_frames], text_emb, k_feat)
+        if w.detach_video_features:
+            feats = jax.lax.stop_gradient(feats)
+        m_loss, m_metrics = self.motion_loss(feats, batch, k_motion, repeats, deterministic)
+        metrics.update(m_metrics)
+        metrics["motion_loss"] = m_loss
+        total = w.motion_loss_weight * m_loss + w.video_loss_weight * v_loss
+        metrics["loss"] = total
+        return total, metrics
+
+    # ------------------------------------------------------------------------------------- init
+    def init_from_batch(self, batch: dict, prompt_rows: Array | None = None) -> Array:
+        """Touch every submodule once (VAE encode + decode, text, full video pass, motion head)."""
+        c = self.cfg
+        frames = batch["frames"]
+        b = frames.shape[0]
+        if prompt_rows is None:
+            prompt_rows = dummy_prompt_rows(c, b)
+        latents = self.encode_frames(frames)
+        self.vae.decode(latents[:, :1])
+        text_emb = self.text_embeddings(prompt_rows)
+        lat, mask, tt = self._frame_inputs(latents[:, :1], latents[:, 1:], jnp.full((b,), 0.5))
+        self.video(lat, mask, tt, text_emb)
+        # (during init the hooked call still builds every block, so use the features' shape directly)
+        p = c.video.patch_spatial
+        n_tok = lat.shape[1] * (lat.shape[2] // p) * (lat.shape[3] // p)
+        feats = jnp.zeros((b, n_tok, c.video.model_channels), jnp.float32)
+        m = c.motion
+        state = batch.get("state", jnp.zeros((b, m.state_dim), jnp.float32))
+        eid = batch.get("embodiment_id", jnp.zeros((b,), jnp.int32))
+        actions = batch.get("actions", jnp.zeros((b, m.horizon, m.action_dim), jnp.float32))
+        return self.motion(actions, jnp.full((b,), 0.5), state, feats, eid)
+
+    def init_all(self, rng: Array, batch: dict, prompt_rows: Array | None = None) -> dict:
+        """``{"params": {...}}`` with exactly the top-level keys ``video, vae, text, motion``."""
+        k_p, k_d = jax.random.split(rng)
+        variables = self.init({"params": k_p, "dropout": k_d}, batch, prompt_rows, method=MotionWAM.init_from_batch)
+        return ensure_param_keys(variables)
+
+
+def ensure_param_keys(variables: dict) -> dict:
+    """Add empty subtrees for parameter-free submodules (e.g. the cached-text identity encoder)."""
+    params = dict(variables.get("params", {}))
+    for k in PARAM_KEYS:
+        params.setdefault(k, {})
+    unknown = sorted(set(params) - set(PARAM_KEYS))
+    if unknown:
+        raise ValueError(f"unexpected top-level param keys {unknown}; expected {PARAM_KEYS}")
+    return {**variables, "params": params}
+
+
+def dummy_prompt_rows(cfg: ModelConfig, batch_size: int) -> Array:
+    """Zero prompt rows of the table's shape for ``cfg.text.kind`` (builtin: tokens; cache: embeddings)."""
+    t = cfg.text
+    if t.kind == "builtin":
+        return jnp.zeros((batch_size, t.max_tokens), jnp.int32)
+    return jnp.zeros((batch_size, t.max_tokens, cfg.video.text_embed_dim), jnp.dtype(cfg.compute_dtype))
+
+
+def dummy_batch(cfg: ModelConfig, batch_size: int = 1, stage: int = 2, seed: int = 0) -> dict[str, Any]:
+    """A random numpy batch of the data pipeline's shapes (for init, tests and benchmarks)."""
+    rs = np.random.default_rng(seed)
+    w, m = cfg.wam, cfg.motion
+    hw = (w.image_size, w.image_size * w.num_views)
+    batch: dict[str, Any] = {
+        "frames": rs.integers(0, 256, (batch_size, w.num_frames, *hw, 3), dtype=np.uint8),
+        "prompt_id": np.zeros((batch_size,), np.int32),
+    }
+    if stage >= 2:
+        batch.update(
+            state=rs.uniform(-1, 1, (batch_size, m.state_dim)).astype(np.float32),
+            state_mask=np.ones((batch_size, m.state_dim), bool),
+            actions=rs.uniform(-1, 1, (batch_size, m.horizon, m.action_dim)).astype(np.float32),
+            action_mask=np.ones((batch_size, m.horizon, m.action_dim), bool),
+            embodiment_id=np.zeros((batch_size,), np.int32),
+        )
+    return batch
+
+
+# ----------------------------------------------------------------------------- inference helpers
+def inference_params(params: dict, dtype: Any = jnp.bfloat16) -> dict:
+    """Cast every >= 2-d floating param (kernels, tables) to ``dtype`` once, for serving.
+
+    The modules cast kernels to the compute dtype at every call anyway; doing it once saves reading
+    fp32 weights per chunk (2x the bytes). 1-d params (norm scales, biases) stay fp32.
+    """
+    def cast(x):
+        if jnp.issubdtype(x.dtype, jnp.floating) and x.ndim >= 2:
+            return x.astype(dtype)
+        return x
+
+    return jax.tree.map(cast, nn.unbox(params))
+
+
+def cached_text_config(cfg: ModelConfig) -> ModelConfig:
+    """The config of a model that takes pre-projected text contexts (B, N, crossattn_dim) as prompt rows.
+
+    Used with :func:`cache_text`: the prompt's text embedding and the Video DiT's ``crossattn_proj``
+    (100352 -> 1024 + GELU, ~105 GFLOP per 512-token prompt) are computed once per prompt instead of
+    once per chunk. Exact: the remaining network is unchanged.
+    """
+    import dataclasses
+
+    if not cfg.video.use_crossattn_projection:
+        return cfg
+    return dataclasses.replace(
+        cfg,
+        text=dataclasses.replace(cfg.text, kind="cosmos_cache"),
+        video=dataclasses.replace(cfg.video, use_crossattn_projection=False, text_embed_dim=cfg.video.crossattn_dim),
+    )
+
+
+def cache_text(cfg: ModelConfig, params: dict, prompt_rows: Array) -> tuple[ModelConfig, dict, Array]:
+    """Pre-project prompt rows: returns (cached cfg, params without ``video/crossattn_proj``, contexts).
+
+    ``MotionWAM(cached_cfg).apply({"params": cached_params}, frames, state, contexts, ids, rng,
+    method=MotionWAM.sample_actions)`` equals the original model's ``sample_actions`` on ``prompt_rows``.
+    """
+    params = nn.unbox(params)
+    if not cfg.video.use_crossattn_projection:
+        return cfg, params, MotionWAM(cfg).apply({"params": params}, prompt_rows, method=MotionWAM.text_embeddings)
+    dt = jnp.dtype(cfg.compute_dtype)
+    emb = MotionWAM(cfg).apply({"params": params}, prompt_rows, method=MotionWAM.text_embeddings)
+    proj = params["video"]["crossattn_proj"]
+    y = jnp.dot(emb.astype(dt), proj["kernel"].astype(dt), preferred_element_type=dt) + proj["bias"].astype(dt)
+    ctx = nn.gelu(y, approximate=False).astype(dt)
+    video = {k: v for k, v in params["video"].items() if k != "crossattn_proj"}
+    return cached_text_config(cfg), {**params, "video": video, "text": {}}, ctx
+
+
+def random_init(model: MotionWAM, rng: Array, batch: dict, prompt_rows: Array | None = None,
+                dtype: Any = jnp.float32) -> dict:
+    """Fast random params of ``model`` (tests, benchmarks): shapes from ``jax.eval_shape`` of
+    :meth:`MotionWAM.init_all`, values drawn by one small jitted function (no model compile).
+
+    Kernels/tables ~ N(0, 1/fan_in) (fan-in excludes the scan ``layers`` axis and the embodiment-slot
+    axis) in ``dtype``; norm scales 1; biases 0. Not the training init (use ``init_all`` for that).
+    """
+    import math
+
+    if prompt_rows is None:
+        prompt_rows = dummy_prompt_rows(model.cfg, batch["frames"].shape[0])
+    rows_spec = jax.ShapeDtypeStruct(prompt_rows.shape, prompt_rows.dtype)
+    shapes = nn.unbox(jax.eval_shape(lambda k, r: model.init_all(k, batch, r), rng, rows_spec))["params"]
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(shapes)
+
+    @jax.jit
+    def make(key):
+        keys = jax.random.split(key, len(leaves))
+        out = []
+        for k, (path, s) in zip(keys, leaves, strict=True):
+            name = jax.tree_util.keystr(path)
+            if "norm" in name.lower() and not name.endswith("['kernel']"):
+                out.append(jnp.ones(s.shape, s.dtype))  # norm scales (also the scanned (L, d) ones)
+            elif len(s.shape) >= 2:
+                stacked = "['layers']" in name or (name.startswith("['motion']") and len(s.shape) == 3)
+                fan_in = 2500 if "pos_embed" in name else math.prod(s.shape[1:-1] if stacked else s.shape[:-1])
+                out.append((jax.random.normal(k, s.shape, jnp.float32) / math.sqrt(fan_in)).astype(dtype))
+            else:
+                out.append(jnp.zeros(s.shape, s.dtype))
+        return jax.tree_util.tree_unflatten(treedef, out)
+
+    return ensure_param_keys({"params": make(rng)})["params"]
+
+
+def param_counts(cfg: ModelConfig) -> dict[str, Any]:
+    """Parameter counts of the composed model from ``jax.eval_shape`` (no weights materialised).
+
+    Returns ``{"video": n, "vae": n, "text": n, "motion": {...breakdown...}, "trainable": n,
+    "trainable_one_slot": n}``; trainable = Video DiT (incl. its text projection) + Motion DiT (all
+    embodiment slots) + the built-in text encoder when present (the VAE is frozen; the cached Reason1
+    text tower is not part of the model).
+    """
+    import math
+
+    from wam_jax.models.motion_dit import param_breakdown
+
+    model = MotionWAM(cfg)
+    batch = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), dummy_batch(cfg, 1, stage=2))
+    rows = dummy_prompt_rows(cfg, 1)
+    rows = jax.ShapeDtypeStruct(rows.shape, rows.dtype)
+    shapes = nn.unbox(jax.eval_shape(lambda k, b, r: model.init_all(k, b, r), jax.random.PRNGKey(0), batch, rows))
+    p = shapes["params"]
+
+    def count(tree) -> int:
+        return int(sum(math.prod(x.shape) for x in jax.tree.leaves(tree)))
+
+    motion = param_breakdown(p["motion"], cfg.motion.num_embodiments)
+    out: dict[str, Any] = {k: count(p[k]) for k in ("video", "vae", "text")}
+    out["video_crossattn_proj"] = count(p["video"].get("crossattn_proj", {}))
+    out["motion"] = motion
+    out["trainable"] = out["video"] + out["text"] + motion["total"]
+    out["trainable_one_slot"] = out["video"] + out["text"] + motion["total_one_slot"]
+    return out
