@@ -27,7 +27,6 @@ HERE = Path(__file__).resolve().parent
 FIXTURE = HERE / "fixtures" / "lerobot_0.6.1_v30"
 WRITER = HERE / "lerobot_reference_writer.py"
 VENV = Path(os.environ.get("WAM_LEROBOT_VENV", Path.home() / ".cache" / "wam_jax" / "lerobot-0.6.1-py312"))
-LEROBOT_REQ = "lerobot[dataset]==0.6.1"
 
 
 def check_reference(out: Path) -> None:
@@ -62,36 +61,14 @@ def test_reads_committed_lerobot_fixture():
     check_reference(FIXTURE)
 
 
-def _python312() -> str | None:
-    for name in ("python3.12", "python3.13"):
-        p = shutil.which(name)
-        if p and subprocess.run([p, "--version"], capture_output=True).returncode == 0:
-            return p
-    for base in (Path.home() / ".pyenv" / "versions").glob("3.1[23]*/bin/python3"):
-        return str(base)
-    return None
-
-
 @pytest.fixture(scope="session")
 def lerobot_python() -> Path:
-    py = VENV / "bin" / "python"
-    ok = py.exists() and subprocess.run([str(py), "-c", "import lerobot; assert lerobot.__version__ == '0.6.1'"],
-                                        capture_output=True).returncode == 0
-    if ok:
-        return py
-    base = _python312()
-    if base is None:
+    from experiments.bench_data import _python312, ensure_lerobot_venv
+
+    if _python312() is None and not (VENV / "bin" / "python").exists():
         pytest.skip("lerobot 0.6.1 requires Python >= 3.12 and none is installed on this machine; the committed "
                     "fixture written by lerobot 0.6.1 is still checked")
-    if VENV.exists():
-        shutil.rmtree(VENV)
-    VENV.parent.mkdir(parents=True, exist_ok=True)
-    subprocess.run([base, "-m", "venv", str(VENV)], check=True)
-    r = subprocess.run([str(py), "-m", "pip", "install", "-q", LEROBOT_REQ], capture_output=True, text=True,
-                       timeout=1800)
-    if r.returncode != 0:
-        raise RuntimeError(f"installing {LEROBOT_REQ} into {VENV} failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
-    return py
+    return ensure_lerobot_venv(VENV)
 
 
 def test_reads_dataset_written_now_by_lerobot(lerobot_python, tmp_path):
