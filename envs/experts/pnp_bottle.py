@@ -1,0 +1,85 @@
+"""Scripted PnP Bottle expert: right-hand side grasp, lift, carry over the basket, lower, release.
+
+A time-phased sequence of hand goals (pre-grasp behind the bottle, grasp, close, lift, over the basket,
+lower, open). Each of the chunk's frames gets a hand target that moves from the *measured* hand position
+toward the phase goal at most ``VMAX`` m/s (closed loop on the privileged bottle/basket positions), and
+the right-arm joints come from damped-least-squares IK (envs/experts/common.ArmChain) with the gripper
+pointing forward, fingers closing horizontally. Legs stand, the left arm rests. Every frame goes
+through the tokenizer encoder.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs import g1
+from envs import tokenizer_motions as tm
+from envs.experts import common
+
+VMAX = 0.35  # m/s hand speed
+LIFT_Z = 0.93
+# phase boundaries (control steps) and gripper command (1 open, 0 closed)
+PHASES = np.array([0, 40, 85, 105, 140, 195, 225, 10_000])
+GRIP = np.array([1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+
+
+@functools.lru_cache(maxsize=2)
+def _chain():
+    return common.ArmChain(g1.robot_model(), "right_grasp")
+
+
+def _goal(phase, bottle, basket, hand):
+    pre = bottle + jnp.array([-0.10, 0.0, 0.005])
+    grasp = bottle + jnp.array([0.0, 0.0, 0.005])
+    lift = jnp.concatenate([hand[:2], jnp.array([LIFT_Z])])
+    over = basket + jnp.array([0.0, 0.0, 0.21])
+    lower = basket + jnp.array([0.0, 0.0, 0.16])
+    goals = jnp.stack([pre, grasp, grasp, lift, over, lower, lower])
+    return goals[phase]
+
+
+def policy(params, obs, rng, horizon: int = common.HORIZON):
+    del rng
+    ch = _chain()
+    root, t = obs["root"], obs["t"]
+    q_now = obs["proprio"][:29]
+    hand = obs["hands"][1]
+    pr = obs["privileged"]
+    n = horizon + tm.WINDOW - 1
+    steps = t + jnp.arange(n)
+    phase = jnp.clip(jnp.searchsorted(jnp.asarray(PHASES), steps, side="right") - 1, 0, len(GRIP) - 1)
+    goals = jax.vmap(lambda ph: _goal(ph, pr["bottle_pos"], pr["basket_pos"], hand))(phase)
+    d = goals - hand
+    reach = VMAX * g1.CTRL_DT * (jnp.arange(n) + 4.0)[:, None]
+    dist = jnp.linalg.norm(d, axis=-1, keepdims=True)
+    targets = hand + d * jnp.minimum(1.0, reach / jnp.maximum(dist, 1e-6))
+    q_chain0 = jnp.concatenate([q_now[g1.WAIST], q_now[g1.RIGHT_ARM]])
+    free = np.array([0, 0, 0] + [1] * 7, np.float32)
+    x_axis, z_axis = jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 0.0, 1.0])
+    # express the approach axis in the world: the robot's heading
+    from envs import controller as ctl
+
+    yaw = ctl.yaw_of(root[3:7])
+    x_axis = jnp.stack([jnp.cos(yaw), jnp.sin(yaw), 0.0])
+    qs = jax.vmap(lambda p: ch.ik(root, q_chain0, p, x_axis, z_axis, free))(targets)
+    lo, hi = jnp.asarray(_ranges()[0]), jnp.asarray(_ranges()[1])
+    arm = jnp.clip(qs[:, 3:], lo, hi)
+    frames = common.gait_frames(t, n, 0.0, 0.0, 0.0)
+    frames = frames.at[:, 6 + g1.RIGHT_ARM.start:6 + g1.RIGHT_ARM.stop].set(arm)
+    grip_r = jnp.asarray(GRIP)[phase[:horizon]]
+    grippers = jnp.stack([jnp.ones(horizon), grip_r], axis=-1)
+    return common.frames_to_chunk(params, frames, grippers)
+
+
+@functools.lru_cache(maxsize=1)
+def _ranges():
+    m = g1.robot_model()
+    import mujoco
+
+    ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in g1.JOINT_NAMES[g1.RIGHT_ARM]]
+    r = np.asarray(m.jnt_range[ids], np.float32)
+    return r[:, 0], r[:, 1]
