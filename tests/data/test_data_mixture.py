@@ -76,7 +76,10 @@ def test_paper_mixture_through_loader(tmp_path):
     cfg = replace(cfg, model=replace(cfg.model, wam=replace(cfg.model.wam, image_size=16)),
                   data=replace(cfg.data, mixture="paper_stage1", mixture_root=str(root), mixture_sources=bindings,
                                num_threads=1))
-    it = make_iterator(cfg, 1, collect_prompts([root / s for s in slugs]), batch_size=50)
+    from wam_jax.data.loader import stage_roots
+
+    assert sorted(stage_roots(cfg, 1)) == sorted(str(root / s) for s in slugs)
+    it = make_iterator(cfg, 1, collect_prompts(stage_roots(cfg, 1)), batch_size=50)
     got = {s["name"]: s["weight"] for s in it.info["sources"]}
     assert got == {n: w for n, _, _, w, _ in PAPER_STAGE1}
     b = next(it)

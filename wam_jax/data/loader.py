@@ -50,6 +50,11 @@ def collect_prompts(dataset_roots, *, include_empty: bool = False) -> list[str]:
     return sorted(prompts)
 
 
+def stage_roots(cfg, stage: int) -> list[str]:
+    """Dataset roots a stage reads (mixture presets resolved): pass them to :func:`collect_prompts`."""
+    return [s.path for s in resolve_sources(cfg.data, stage)]
+
+
 @dataclass(frozen=True)
 class Window:
     num_frames: int
