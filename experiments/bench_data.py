@@ -184,6 +184,7 @@ def main(argv=None) -> None:
                        check=True, cwd=REPO, env=_lerobot_env(), capture_output=True)
     common = ["--batch", str(a.batch), "--batches", str(a.batches), "--warmup", str(a.warmup)]
     results: dict[str, list[dict]] = {"lerobot": [], "ours_threads": [], "ours_workers": []}
+    loads = [os.getloadavg()[0]]
     for r in range(a.rounds):
         proc = subprocess.run([str(py), "-m", "experiments.bench_data", "--role", "lerobot-bench", "--root", str(root),
                                "--workers", str(a.workers), *common], cwd=REPO, env=_lerobot_env(),
@@ -194,6 +195,7 @@ def main(argv=None) -> None:
         results["lerobot"].append(json.loads(line[0][7:]))
         results["ours_threads"].append(ours_bench(str(root), a.size, a.batch, a.batches, a.warmup, 0, 4))
         results["ours_workers"].append(ours_bench(str(root), a.size, a.batch, a.batches, a.warmup, a.workers, 2))
+        loads.append(os.getloadavg()[0])
         print(f"round {r}: " + ", ".join(f"{k} {v[-1]['samples_per_s']:.1f}/s" for k, v in results.items()), flush=True)
     best = {k: max(v, key=lambda x: x["samples_per_s"]) for k, v in results.items()}
     ours_best_name = max(("ours_threads", "ours_workers"), key=lambda k: best[k]["samples_per_s"])
@@ -203,7 +205,7 @@ def main(argv=None) -> None:
 
     summary = {
         "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()), "machine": platform.node(),
-        "cpu_cores": os.cpu_count(), "python": platform.python_version(), "av": av.__version__,
+        "cpu_cores": os.cpu_count(), "load_avg_1min_during": loads, "python": platform.python_version(), "av": av.__version__,
         "command": "python -m experiments.bench_data " + " ".join(argv if argv is not None else sys.argv[1:]),
         "dataset": {"path": str(root), "episodes": a.episodes, "length": a.length, "size": a.size,
                     "writer": "lerobot 0.6.1 (AV1 libsvtav1, g=2, crf 30)"},
@@ -219,7 +221,8 @@ def main(argv=None) -> None:
     for k in ("ours_threads", "ours_workers"):
         b = best[k]
         print(f"{'wam_jax grain ' + k[5:]:28s} {b['samples_per_s']:10.1f}  {b['workers']} workers x {b['threads']} threads")
-    print(f"ratio (best ours / lerobot): {ratio:.2f}x  (goal >= 2x: {'met' if ratio >= 2 else 'MISSED'})")
+    print(f"ratio (best ours / lerobot): {ratio:.2f}x  (goal >= 2x: {'met' if ratio >= 2 else 'MISSED'}); "
+          f"1-min load average during the rounds: {[round(x, 1) for x in loads]} on {os.cpu_count()} cores")
     print(f"wrote {out / 'bench_data.json'}")
 
 
