@@ -162,3 +162,13 @@ def test_worker_process_same_batches(tiny_cfg, prompts):
         assert "grain" in mp.get_state()
     finally:
         mp.close()
+
+
+def test_window_index_enumerates_every_start():
+    from wam_jax.data.loader import WindowIndex
+
+    w = WindowIndex(2, [4, 7, 9], [3, 1, 2])
+    assert len(w) == 6
+    assert [w[i] for i in range(6)] == [(2, 4, 0), (2, 4, 1), (2, 4, 2), (2, 7, 0), (2, 9, 0), (2, 9, 1)]
+    with pytest.raises(IndexError):
+        w[6]

@@ -67,6 +67,29 @@ class Window:
         return (self.num_frames - 1) * self.stride + 1
 
 
+class WindowIndex:
+    """Random-access list of window starts ``(src, episode, t)`` over a source's episodes, O(#episodes)
+    memory (a cumulative-length table, not one record per frame): stage-1 mixtures hold millions of frames."""
+
+    def __init__(self, src: int, episodes: np.ndarray, lengths: np.ndarray):
+        self.src = int(src)
+        self.episodes = np.asarray(episodes, np.int64)
+        self.cum = np.concatenate([[0], np.cumsum(np.asarray(lengths, np.int64))])
+
+    def __len__(self) -> int:
+        return int(self.cum[-1])
+
+    def __getitem__(self, i: int):
+        i = int(i)
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        k = int(np.searchsorted(self.cum, i, side="right")) - 1
+        return (self.src, int(self.episodes[k]), i - int(self.cum[k]))
+
+    def __repr__(self) -> str:
+        return f"WindowIndex(src={self.src}, episodes={len(self.episodes)}, windows={len(self)})"
+
+
 class SampleBuilder:
     """(src, episode, t) -> one sample dict (unbatched). Picklable (for grain worker processes)."""
 
@@ -215,26 +238,21 @@ def build_dataset(cfg, stage: int, prompts, *, process_index: int = 0, process_c
             (get_embodiment(ds.embodiment).video_key if ds.embodiment else None)
         vkey = ds.video_key_for(preferred)
         win = Window(wam.num_frames, _stride(cfg, ds.fps), horizon, wam.image_size)
-        recs, short = [], []
-        for e in ds.episodes:
-            if e.length < win.span:
-                short.append(e.index)
-                continue
-            t = np.arange(e.length, dtype=np.int64)
-            recs.append(np.stack([np.full_like(t, i), np.full_like(t, e.index), t], 1))
+        keep = [e for e in ds.episodes if e.length >= win.span]
+        short = [e.index for e in ds.episodes if e.length < win.span]
         if short and not cfg.data.skip_short_episodes:
             raise DatasetError(f"dataset {ds.root}: episodes {short[:10]} are shorter than the frame window "
                                f"({win.num_frames} frames at stride {win.stride} = {win.span} frames); drop them, "
                                "lower model.wam.num_frames / frame_stride, or set --data.skip-short-episodes")
         if short:
             print(f"[data] {ds.root}: skipping {len(short)} episodes shorter than {win.span} frames: {short[:10]}")
-        if not recs:
+        if not keep:
             raise DatasetError(f"dataset {ds.root}: no episode is long enough for the {win.span}-frame window")
         readers.append(ds)
         windows.append(win)
         vkeys.append(vkey)
         specs.append(spec)
-        records.append(np.concatenate(recs))
+        records.append(WindowIndex(i, [e.index for e in keep], [e.length for e in keep]))
         weights.append(src.weight)
         report.append({"name": src.name, "path": str(ds.root), "weight": round(float(src.weight), 6),
                        "embodiment": spec.name if spec else None, "stride": win.stride, "fps": ds.fps,
