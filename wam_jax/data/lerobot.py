@@ -111,6 +111,7 @@ class LeRobotDataset:
         self._cache: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()
         self._cache_size = cache_episodes
         self._lock = threading.Lock()
+        self._files: OrderedDict[Path, pa.Table] = OrderedDict()
         self._checked_video: set[tuple[int, str]] = set()
         self._video = VideoReader()
 
@@ -121,6 +122,7 @@ class LeRobotDataset:
     def __getstate__(self):
         d = dict(self.__dict__)
         d["_cache"] = OrderedDict()
+        d["_files"] = OrderedDict()
         del d["_lock"]
         return d
 
@@ -301,11 +303,7 @@ class LeRobotDataset:
         if not e.data_file.is_file():
             raise DatasetError(f"dataset {self.root}: episode {ep}: data file {rel} does not exist; the dataset "
                                "is incomplete (re-copy it or drop the episode from meta/episodes)")
-        try:
-            table = pq.read_table(e.data_file)
-        except (pa.ArrowInvalid, OSError) as err:
-            raise DatasetError(f"dataset {self.root}: episode {ep}: data file {rel} is not a readable parquet "
-                               f"file ({err})") from err
+        table = self._read_data_file(e.data_file, ep, rel)
         if self.version == "v3.0":
             if "episode_index" not in table.column_names:
                 raise DatasetError(f"dataset {self.root}: data file {rel} lacks the episode_index column")
@@ -340,6 +338,24 @@ class LeRobotDataset:
             raise DatasetError(f"dataset {self.root}: episode {ep}: {rel} lacks columns {missing} that "
                                "meta/info.json lists as features")
         return cols
+
+    def _read_data_file(self, path: Path, ep: int, rel) -> pa.Table:
+        """Whole parquet file; v3.0 files hold many episodes, so the last two are kept (per process)."""
+        with self._lock:
+            t = self._files.get(path)
+        if t is not None:
+            return t
+        try:
+            t = pq.read_table(path)
+        except (pa.ArrowInvalid, OSError) as err:
+            raise DatasetError(f"dataset {self.root}: episode {ep}: data file {rel} is not a readable parquet "
+                               f"file ({err})") from err
+        if self.version == "v3.0":
+            with self._lock:
+                self._files[path] = t
+                while len(self._files) > 2:
+                    self._files.popitem(last=False)
+        return t
 
     # -------------------------------------------------------------------------------------- video
     def check_video(self, ep: int, key: str) -> None:
