@@ -26,6 +26,7 @@ The VAE is frozen (its encoder output is stop-gradiented). Dropout needs ``rngs=
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import flax.linen as nn
@@ -334,10 +335,16 @@ def cache_text(cfg: ModelConfig, params: dict, prompt_rows: Array) -> tuple[Mode
     return cached_text_config(cfg), {**params, "video": video, "text": {}}, ctx
 
 
+@functools.partial(jax.jit, static_argnums=(1, 2, 3))
+def _scaled_normal(key: Array, shape: tuple[int, ...], dtype: Any, std: float) -> Array:
+    # one small executable per distinct (shape, dtype, std): compiles in well under a second each
+    return (jax.random.normal(key, shape, jnp.float32) * std).astype(dtype)
+
+
 def random_init(model: MotionWAM, rng: Array, batch: dict, prompt_rows: Array | None = None,
                 dtype: Any = jnp.float32) -> dict:
     """Fast random params of ``model`` (tests, benchmarks): shapes from ``jax.eval_shape`` of
-    :meth:`MotionWAM.init_all`, values drawn by one small jitted function (no model compile).
+    :meth:`MotionWAM.init_all`, values drawn leaf by leaf by small jitted samplers (no model compile).
 
     Kernels/tables ~ N(0, 1/fan_in) (fan-in excludes the scan ``layers`` axis and the embodiment-slot
     axis) in ``dtype``; norm scales 1; biases 0. Not the training init (use ``init_all`` for that).
@@ -350,23 +357,20 @@ def random_init(model: MotionWAM, rng: Array, batch: dict, prompt_rows: Array | 
     shapes = nn.unbox(jax.eval_shape(lambda k, r: model.init_all(k, batch, r), rng, rows_spec))["params"]
     leaves, treedef = jax.tree_util.tree_flatten_with_path(shapes)
 
-    @jax.jit
-    def make(key):
-        keys = jax.random.split(key, len(leaves))
-        out = []
-        for k, (path, s) in zip(keys, leaves, strict=True):
-            name = jax.tree_util.keystr(path)
-            if "norm" in name.lower() and not name.endswith("['kernel']"):
-                out.append(jnp.ones(s.shape, s.dtype))  # norm scales (also the scanned (L, d) ones)
-            elif len(s.shape) >= 2:
-                stacked = "['layers']" in name or (name.startswith("['motion']") and len(s.shape) == 3)
-                fan_in = 2500 if "pos_embed" in name else math.prod(s.shape[1:-1] if stacked else s.shape[:-1])
-                out.append((jax.random.normal(k, s.shape, jnp.float32) / math.sqrt(fan_in)).astype(dtype))
-            else:
-                out.append(jnp.zeros(s.shape, s.dtype))
-        return jax.tree_util.tree_unflatten(treedef, out)
-
-    return ensure_param_keys({"params": make(rng)})["params"]
+    keys = jax.random.split(rng, len(leaves))
+    out = []
+    for k, (path, s) in zip(keys, leaves, strict=True):
+        name = jax.tree_util.keystr(path)
+        if "norm" in name.lower() and not name.endswith("['kernel']"):
+            out.append(jnp.ones(s.shape, s.dtype))  # norm scales (also the scanned (L, d) ones)
+        elif len(s.shape) >= 2:
+            stacked = "['layers']" in name or (name.startswith("['motion']") and len(s.shape) == 3)
+            fan_in = 2500 if "pos_embed" in name else math.prod(s.shape[1:-1] if stacked else s.shape[:-1])
+            out.append(_scaled_normal(k, tuple(s.shape), jnp.dtype(dtype), 1.0 / math.sqrt(fan_in)))
+        else:
+            out.append(jnp.zeros(s.shape, s.dtype))
+    params = jax.tree_util.tree_unflatten(treedef, out)
+    return ensure_param_keys({"params": params})["params"]
 
 
 def param_counts(cfg: ModelConfig) -> dict[str, Any]:
