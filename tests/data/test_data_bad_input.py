@@ -162,6 +162,20 @@ def test_meta_length_mismatch(ds_copy):
         LeRobotDataset(ds_copy).episode_columns(2)
 
 
+def test_timestamps_not_constant_rate(ds_copy):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    f = ds_copy / "data/chunk-000/episode_000001.parquet"
+    t = pq.read_table(f)
+    ts = t.column("timestamp").to_numpy().copy()
+    ts[10:] += 0.04  # two frames dropped at row 10
+    pq.write_table(t.set_column(t.column_names.index("timestamp"), "timestamp", pa.array(ts)), f)
+    with pytest.raises(DatasetError, match=rf"{ds_copy}: episode 1: data/chunk-000/episode_000001.parquet row "
+                                           r"\d+ has timestamp .* not at a constant 50.0 fps"):
+        LeRobotDataset(ds_copy).episode_columns(1)
+
+
 # ------------------------------------------------------------------------------------------ keys / dims
 def test_missing_key_for_spec(tmp_path):
     """A video-only dataset tagged g1_sim has no observation.state / action for stage 3."""

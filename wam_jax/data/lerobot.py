@@ -332,6 +332,16 @@ class LeRobotDataset:
         if "frame_index" in cols and n and not np.array_equal(cols["frame_index"], np.arange(n)):
             raise DatasetError(f"dataset {self.root}: episode {ep}: frame_index in {rel} is not 0..{n - 1} "
                                "(rows missing or out of order)")
+        if "timestamp" in cols and "frame_index" in cols and n:
+            # frames are addressed by index (t = i / fps); a dataset whose timestamps drift from that
+            # (dropped frames, variable rate) would silently pair the wrong frames with the actions
+            off = np.abs(cols["timestamp"].astype(np.float64).reshape(n) - cols["frame_index"] / self.fps)
+            if off.max() > 0.5 / self.fps:
+                k = int(off.argmax())
+                raise DatasetError(f"dataset {self.root}: episode {ep}: {rel} row {k} has timestamp "
+                                   f"{float(cols['timestamp'].reshape(n)[k]):.4f}s but frame_index/fps = "
+                                   f"{cols['frame_index'][k] / self.fps:.4f}s; the episode is not at a constant "
+                                   f"{self.fps} fps: resample it")
         missing = [k for k, v in self.features.items()
                    if v.get("dtype") not in ("video", "image") and k not in cols]
         if missing:
