@@ -85,15 +85,16 @@ class VideoReader:
     Containers are never shared between threads or processes (dropped on pickling, re-opened lazily).
     """
 
-    def __init__(self, max_open: int = 8):
+    def __init__(self, max_open: int = 8, decoder_threads: int = 1):
         self.max_open = max_open
+        self.decoder_threads = decoder_threads
         self._local = threading.local()  # containers are not thread-safe: one set per thread
 
     def __getstate__(self):
-        return {"max_open": self.max_open}
+        return {"max_open": self.max_open, "decoder_threads": self.decoder_threads}
 
     def __setstate__(self, state):
-        self.__init__(state["max_open"])
+        self.__init__(state["max_open"], state.get("decoder_threads", 1))
 
     @property
     def _open(self) -> OrderedDict:
@@ -121,6 +122,9 @@ class VideoReader:
             if not c.streams.video:
                 c.close()
                 raise VideoError(f"video file {path} has no video stream")
+            # one decoder thread: parallelism comes from the loader's threads/processes, and codec
+            # thread pools per container oversubscribe the cores (measured: not slower even alone)
+            c.streams.video[0].codec_context.thread_count = self.decoder_threads
         self._open[path] = c
         while len(self._open) > self.max_open:
             _, old = self._open.popitem(last=False)
