@@ -10,7 +10,10 @@ host copy of 2B weights). Measured (every timer stops after the result is on the
   * ``infer_batch``: one device call of ``max_batch`` observations -> ms, observations/s;
   * ``websocket``: round trip of :class:`wam_jax.serving.client.WebsocketClientPolicy` against
     :class:`wam_jax.serving.server.PolicyServer` on 127.0.0.1 (msgpack + socket + queue + infer),
-    and the server's own ``infer_ms``.
+    and the server's own ``infer_ms``;
+  * ``closed_loop`` (``--run.closed-loop``): ``envs.rollout`` of ``--run.n-envs`` MJX envs x
+    ``--run.n-steps`` control steps with this policy queried every ``--run.exec-steps`` steps (physics,
+    controller, ray-cast rendering and policy in one jit) -> env-steps/s.
 Prints a table and writes JSON to ``--run.out``. :func:`run_policy_bench` is importable so that
 ``experiments/bench_infer.py`` can run it in the same GPU process.
 """
@@ -24,6 +27,8 @@ import time
 
 import numpy as np
 
+from wam_jax import configs
+
 
 @dataclasses.dataclass(frozen=True)
 class BenchArgs:
@@ -31,6 +36,12 @@ class BenchArgs:
     warmup: int = 2
     max_batch: int = 4  # batch of the infer_batch measurement (also the server's max batch)
     websocket: bool = True
+    closed_loop: bool = False  # also time MJX closed-loop rollouts with this policy in the loop (envs.rollout)
+    task: str = "kick_soccer"  # closed-loop task
+    n_envs: int = 8  # closed-loop parallel envs
+    n_steps: int = 32  # closed-loop control steps (50 Hz)
+    exec_steps: int = 8  # control steps executed per policy query
+    micro_batch: int = 0  # envs per policy call inside the rollout (0 = all envs)
     out: str = "runs/bench_policy.json"
 
 
@@ -40,33 +51,47 @@ def _stats(ms: list[float]) -> dict:
             "min_ms": float(a.min()), "n": int(a.size), "hz": float(1e3 / np.median(a))}
 
 
-def random_policy(cfg, *, max_batch: int = 4, seed: int = 0):
-    """A :class:`wam_jax.policy.Policy` with random-init params created on the default device."""
+def random_policy(cfg, *, max_batch: int = 4, seed: int = 0, prompts=("benchmark prompt",)):
+    """A :class:`wam_jax.policy.Policy` with random-init params created on the default device (norm
+    stats identity, raw state = the g1_sim layout through the spec with unit stats)."""
     import jax
     import jax.numpy as jnp
-    from flax import linen as nn
 
-    from wam_jax.models.wam import MotionWAM, dummy_batch, dummy_prompt_rows
-    from wam_jax.policy import Policy
+    from wam_jax.models.wam import MotionWAM, dummy_batch, dummy_prompt_rows, random_init
+    from wam_jax.policy import Policy, state_transform_jax
 
     model = MotionWAM(cfg.model)
     batch = jax.tree.map(jnp.asarray, dummy_batch(cfg.model, 1, stage=2, seed=seed))
     rows = dummy_prompt_rows(cfg.model, 1)
+    # fan-in scaled random params drawn on device by one small jit (no 2B host copy, no model compile)
+    params = random_init(model, jax.random.PRNGKey(seed), batch, rows)
+    n = len(prompts)
+    if rows.dtype == jnp.int32:  # builtin text: byte tokens
+        table = jnp.arange(n * rows.shape[1], dtype=jnp.int32).reshape(n, -1) % 200
+    else:  # cached Cosmos text embeddings (P, 512, 100352)
+        table = jax.random.normal(jax.random.PRNGKey(seed + 1), (n, *rows.shape[1:]), jnp.float32).astype(rows.dtype)
+    from wam_jax.data import transforms
 
-    @jax.jit
-    def init(rng):
-        return nn.meta.unbox(model.init_all(rng, batch, rows))["params"]
-
-    params = init(jax.random.PRNGKey(seed))
-    table = jax.random.normal(jax.random.PRNGKey(seed + 1), rows.shape, jnp.float32).astype(rows.dtype) \
-        if rows.dtype != jnp.int32 else jnp.arange(rows.size, dtype=jnp.int32).reshape(rows.shape) % 200
-    return Policy.create(cfg, params, ["benchmark prompt"], table, max_batch=max_batch, seed=seed)
+    spec = transforms.get_embodiment("g1_sim")
+    m = cfg.model.motion
+    key = spec.state_keys[0]
+    ones = {key: {"min": -np.ones(spec.raw_state_dim), "max": np.ones(spec.raw_state_dim)}}
+    return Policy.create(cfg, params, list(prompts), table, max_batch=max_batch, seed=seed,
+                         embodiment_id=spec.slot if spec.slot < m.num_embodiments else 0,
+                         state_fn=lambda raw: spec.normalize_state({key: raw}, ones)[0],
+                         state_fn_jax=state_transform_jax(spec, ones), raw_state_dim=spec.raw_state_dim)
 
 
 def _obs(policy, rng):
     return {"image": rng.integers(0, 256, policy.image_shape, dtype=np.uint8),
-            "state_normalized": rng.uniform(-1, 1, (policy.state_dim,)).astype(np.float32),
+            "state": rng.uniform(-1, 1, (policy.raw_state_dim,)).astype(np.float32),  # raw, transformed on host
             "prompt": policy.prompts[0]}
+
+
+def _task_prompt(task: str) -> str:
+    from envs.tasks.base import get_task
+
+    return get_task(task).prompt
 
 
 def run_policy_bench(cfg, out: str | None = None, args: BenchArgs = BenchArgs()) -> dict:
@@ -122,12 +147,47 @@ def run_policy_bench(cfg, out: str | None = None, args: BenchArgs = BenchArgs())
             req_bytes = len(__import__("wam_jax.serving.msgpack_numpy", fromlist=["packb"]).packb(obs[0]))
         res["websocket"] = {**_stats(rt), "server_infer_median_ms": float(np.median(srv_ms)),
                             "overhead_median_ms": float(np.median(rt) - np.median(srv_ms)), "request_bytes": req_bytes}
+    if args.closed_loop:
+        cl_policy = random_policy(cfg, max_batch=args.max_batch, prompts=(_task_prompt(args.task),))
+        res["closed_loop"] = run_closed_loop_bench(cl_policy, args)
     _print(res)
     if out:
         os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
         with open(out, "w") as f:
             json.dump(res, f, indent=2)
     return res
+
+
+def run_closed_loop_bench(policy, args: BenchArgs) -> dict:
+    """envs x control steps per second of ``envs.rollout`` (MJX physics + controller + ray-cast
+    rendering at every policy query + this policy, all in one jit)."""
+    import jax
+
+    from envs.env import Env
+    from envs.render import Renderer, warp_status
+    from envs.rollout import make_rollout
+
+    env = Env(args.task)
+    h, w, _ = policy.image_shape
+    renderer = Renderer.create(env.sim.model, width=w, height=h)
+    fn = policy.env_policy_fn(env.task.prompt)
+    mb = args.micro_batch or args.n_envs
+    run = make_rollout(fn, env.task, args.n_envs, args.n_steps, args.exec_steps, env=env, renderer=renderer,
+                       micro_batch=mb)
+    t = time.perf_counter()
+    jax.block_until_ready(run(policy.params, jax.random.PRNGKey(0)))
+    first = time.perf_counter() - t
+    times = []
+    for i in range(max(1, args.iters // 10)):
+        t = time.perf_counter()
+        out = jax.block_until_ready(run(policy.params, jax.random.PRNGKey(i + 1)))
+        times.append(time.perf_counter() - t)
+    best = float(np.median(times))
+    n_q = -(-args.n_steps // args.exec_steps)
+    return {"task": args.task, "n_envs": args.n_envs, "n_steps": args.n_steps, "exec_steps": args.exec_steps,
+            "micro_batch": mb, "compile_and_first_s": first, "rollout_s": best,
+            "env_steps_per_s": args.n_envs * args.n_steps / best, "policy_queries_per_s": args.n_envs * n_q / best,
+            "renderer": "jax ray caster; warp: " + warp_status(), "success_rate": float(np.mean(out["success"]))}
 
 
 def _print(res: dict) -> None:
@@ -146,14 +206,33 @@ def _print(res: dict) -> None:
         w = res["websocket"]
         print(f"websocket: server infer {w['server_infer_median_ms']:.2f} ms, protocol+socket overhead "
               f"{w['overhead_median_ms']:.2f} ms, request {w['request_bytes']} bytes")
+    if "closed_loop" in res:
+        c = res["closed_loop"]
+        print(f"closed loop ({c['task']}, {c['n_envs']} envs x {c['n_steps']} steps, exec {c['exec_steps']}): "
+              f"{c['env_steps_per_s']:.1f} env-steps/s, {c['policy_queries_per_s']:.1f} policy queries/s "
+              f"(compile+first {c['compile_and_first_s']:.1f} s; {c['renderer']})")
+
+
+@dataclasses.dataclass(frozen=True)
+class _Args:
+    cfg: configs.Config
+    run: BenchArgs
 
 
 def main(argv=None) -> None:
+    import sys
+
+    import tyro
+
     from wam_jax import cli
 
-    cfg, args = cli.parse_with_extra(BenchArgs, argv, default_preset="tiny",
-                                     description="Policy.infer / WebSocket latency benchmark")
-    run_policy_bench(cfg, args.out, args)
+    # (module-level _Args instead of cli.parse_with_extra: its locally defined dataclass does not resolve
+    # its postponed annotations under tyro)
+    name, rest = cli.split_preset(sys.argv[1:] if argv is None else argv, "tiny")
+    args = tyro.cli(_Args, default=_Args(configs.get_config(name), BenchArgs()), args=rest,
+                    description="Policy.infer / WebSocket latency benchmark. --config NAME picks the preset.")
+    print(f"# resolved config (preset {name!r})\n{configs.to_json(args.cfg)}", flush=True)
+    run_policy_bench(args.cfg, args.run.out, args.run)
 
 
 if __name__ == "__main__":

@@ -37,6 +37,7 @@ This module imports jax/flax and the model, never mujoco, torch or grain.
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
 from collections.abc import Sequence
 
@@ -49,7 +50,7 @@ from wam_jax.configs import Config
 from wam_jax.serving.chunking import ChunkExecutor, ensemble_weights
 from wam_jax.serving.protocol import BAD_REQUEST, UNKNOWN_PROMPT, RequestError, check_array, check_prompt
 
-__all__ = ["Policy", "load_policy", "action_affine", "ChunkExecutor", "ensemble_weights", "bucket_size"]
+__all__ = ["Policy", "load_policy", "action_affine", "state_transform_jax", "ChunkExecutor", "ensemble_weights", "bucket_size"]
 
 
 def bucket_size(n: int, max_batch: int) -> int:
@@ -86,15 +87,18 @@ class Policy:
       embodiment_id: slot of the embodiment this policy serves (``infer``).
       state_fn: raw state (raw_dim,) -> normalised model state (state_dim,) (numpy), or None when only
         ``state_normalized`` is accepted.
+      state_fn_jax: the same transform in jnp (for :meth:`sample_fn_raw`), or None.
       raw_state_dim: length of the raw state vector ``state_fn`` expects.
       max_batch: most observations per device call (server batching); batches are padded to powers of 2.
       seed: seed of the policy's own PRNG stream (one split per call).
       metadata: extra entries for :attr:`metadata` (sent to WebSocket clients on connect).
+      model_cfg: the ModelConfig that ``params["model"]`` belongs to (default ``cfg.model``;
+        :meth:`create` passes the cached-text config).
     """
 
     def __init__(self, cfg: Config, params: dict, prompts: Sequence[str], *, embodiment_id: int = 0,
-                 state_fn=None, raw_state_dim: int | None = None, max_batch: int = 8, seed: int = 0,
-                 metadata: dict | None = None):
+                 state_fn=None, state_fn_jax=None, raw_state_dim: int | None = None, max_batch: int = 8,
+                 seed: int = 0, metadata: dict | None = None, model_cfg=None):
         from wam_jax.models.wam import MotionWAM
 
         missing = {"model", "prompts", "action_scale", "action_offset"} - set(params)
@@ -108,11 +112,13 @@ class Policy:
         if len(prompts) != int(np.shape(params["prompts"])[0]):
             raise ValueError(f"{len(prompts)} prompts but the prompt table has {np.shape(params['prompts'])[0]} rows")
         self.cfg = cfg
-        self.model = MotionWAM(cfg.model)
+        self.model_cfg = model_cfg or cfg.model  # the inference model (e.g. with cached text contexts)
+        self.model = MotionWAM(self.model_cfg)
         self.prompts = tuple(prompts)
         self._prompt_index = {p: i for i, p in enumerate(self.prompts)}
         self.embodiment_id = int(embodiment_id)
         self.state_fn = state_fn
+        self.state_fn_jax = state_fn_jax
         self.raw_state_dim = raw_state_dim
         self.max_batch = int(max_batch)
         w = cfg.model.wam
@@ -121,21 +127,42 @@ class Policy:
         self.params = jax.device_put(params)
         self._rng = jax.random.PRNGKey(seed)
         self.jit_sample_fn = jax.jit(self.sample_fn)
+        self._device_lock = threading.Lock()  # one device call at a time, whoever calls (never interleaved)
         self._extra_metadata = dict(metadata or {})
 
     # ----------------------------------------------------------------------------- construction
     @classmethod
     def create(cls, cfg: Config, model_params: dict, prompts: Sequence[str], prompt_rows, *,
-               action_scale=None, action_offset=None, **kw) -> Policy:
-        """From model params in memory. ``action_scale/offset`` (E, action_dim): raw = x * scale + offset
-        per embodiment slot (default identity: the model's normalised actions are returned as-is)."""
+               action_scale=None, action_offset=None, cache_text: bool = True,
+               weights_dtype: str | None = "compute", **kw) -> Policy:
+        """From model params in memory (training layout, top-level ``video/vae/text/motion``).
+
+        Args:
+          prompt_rows: the prompt table rows (P, ...) as stored in the checkpoint.
+          action_scale, action_offset: (E, action_dim), raw = normalised * scale + offset per embodiment
+            slot (default identity: the model's normalised actions are returned as-is).
+          cache_text: run the text encoder + the Video DiT's text projection once per prompt now
+            (``wam.cache_text``, exact) instead of once per chunk; ``params["prompts"]`` then holds the
+            projected contexts (P, N, crossattn_dim).
+          weights_dtype: ``"compute"`` casts >= 2-d float params to ``model.compute_dtype`` once
+            (``wam.inference_params``; no-op for fp32 compute), None keeps fp32 master weights.
+        """
         from flax import linen as nn
+
+        from wam_jax.models import wam
 
         m = cfg.model.motion
         shape = (m.num_embodiments, m.action_dim)
-        tree = model_params["params"] if "params" in model_params else model_params
+        tree = nn.meta.unbox(model_params["params"] if "params" in model_params else model_params)
+        model_cfg = cfg.model
+        if cache_text:
+            model_cfg, tree, prompt_rows = wam.cache_text(cfg.model, tree, jnp.asarray(prompt_rows))
+        if weights_dtype == "compute":
+            tree = wam.inference_params(tree, jnp.dtype(cfg.model.compute_dtype))
+        elif weights_dtype is not None:
+            raise ValueError(f"weights_dtype must be 'compute' or None, got {weights_dtype!r}")
         params = {
-            "model": nn.meta.unbox(tree),
+            "model": tree,
             "prompts": prompt_rows,
             "action_scale": np.ones(shape, np.float32) if action_scale is None else np.asarray(action_scale, np.float32),
             "action_offset": np.zeros(shape, np.float32) if action_offset is None else np.asarray(action_offset, np.float32),
@@ -143,7 +170,7 @@ class Policy:
         for k in ("action_scale", "action_offset"):
             if params[k].shape != shape:
                 raise ValueError(f"{k} must have shape {shape} (num_embodiments, action_dim), got {params[k].shape}")
-        return cls(cfg, params, prompts, **kw)
+        return cls(cfg, params, prompts, model_cfg=model_cfg, **kw)
 
     # ---------------------------------------------------------------------------------- pure path
     def sample_fn(self, params: dict, obs_batch: dict, rng: jax.Array) -> jax.Array:
@@ -168,6 +195,38 @@ class Policy:
         signature; vmap it over envs, or call :meth:`sample_fn` on the whole batch)."""
         batched = jax.tree.map(lambda a: jnp.asarray(a)[None], obs)
         return self.sample_fn(params, batched, rng)[0]
+
+    def sample_fn_raw(self, params: dict, obs_batch: dict, rng: jax.Array) -> jax.Array:
+        """:meth:`sample_fn` for a simulator that observes RAW proprio: ``obs_batch["state"]`` is
+        (B, raw_state_dim) in the dataset's ``observation.state`` layout, normalised on device with the
+        checkpoint's stats; ``embodiment_id`` defaults to the policy's. Pure; jit/vmap-able."""
+        if self.state_fn_jax is None:
+            raise ValueError("this policy has no on-device raw-state transform (multi-column embodiment); "
+                             "normalise the state yourself and call sample_fn")
+        state = self.state_fn_jax(obs_batch["state"])
+        eid = obs_batch.get("embodiment_id")
+        if eid is None:
+            eid = jnp.full(state.shape[:1], self.embodiment_id, jnp.int32)
+        return self.sample_fn(params, {**obs_batch, "state": state, "embodiment_id": eid}, rng)
+
+    def env_policy_fn(self, prompt: str):
+        """The pure per-env policy of ``envs.rollout`` for one task prompt: ``(params, obs, rng) -> (H, 66)``
+        with ``obs["image"]`` uint8 (S, S*V, 3) and ``obs["proprio"]`` the raw proprio (raw_state_dim,)
+        (the rollout vmaps it over envs; XLA batches the envs of a micro-batch into one model call)."""
+        pid = self.prompt_id(prompt)
+        if self.state_fn_jax is None:
+            raise ValueError("env_policy_fn needs an on-device raw-state transform (single-column embodiment)")
+
+        def fn(params, obs, rng):
+            image = jnp.asarray(obs["image"])
+            if tuple(image.shape) != self.image_shape:
+                raise ValueError(f"env image has shape {tuple(image.shape)} but the policy expects "
+                                 f"{self.image_shape}: set eval.render_size to model.wam.image_size")
+            batched = {"image": image[None], "state": jnp.asarray(obs["proprio"])[None],
+                       "prompt_id": jnp.full((1,), pid, jnp.int32)}
+            return self.sample_fn_raw(params, batched, rng)[0]
+
+        return fn
 
     # ------------------------------------------------------------------------------ host path
     @property
@@ -245,13 +304,14 @@ class Policy:
             "prompt_id": np.asarray([r.prompt_id for r in rows], np.int32),
             "embodiment_id": np.asarray([r.embodiment_id for r in rows], np.int32),
         }
-        t0 = time.perf_counter()
-        dev = jax.block_until_ready(jax.device_put(host))
-        t1 = time.perf_counter()
-        out = jax.block_until_ready(self.jit_sample_fn(self.params, dev, self._next_rng()))
-        t2 = time.perf_counter()
-        actions = np.asarray(out)[:n]
-        t3 = time.perf_counter()
+        with self._device_lock:
+            t0 = time.perf_counter()
+            dev = jax.block_until_ready(jax.device_put(host))
+            t1 = time.perf_counter()
+            out = jax.block_until_ready(self.jit_sample_fn(self.params, dev, self._next_rng()))
+            t2 = time.perf_counter()
+            actions = np.asarray(out)[:n]
+            t3 = time.perf_counter()
         timing = {"infer_ms": (t3 - t0) * 1e3, "h2d_ms": (t1 - t0) * 1e3, "compute_ms": (t2 - t1) * 1e3,
                   "d2h_ms": (t3 - t2) * 1e3, "batch_size": b}
         return [self._outputs(a, timing) for a in actions]
@@ -293,6 +353,45 @@ class Policy:
     def chunk_executor(self, exec_steps: int, **kw) -> ChunkExecutor:
         """A per-control-step policy executing ``exec_steps`` of each chunk (see ``ChunkExecutor``)."""
         return ChunkExecutor(self.infer, exec_steps, **kw)
+
+
+def state_transform_jax(spec, stats: dict):
+    """Pure jnp twin of ``spec.normalize_state`` for a single-column spec: raw (..., raw_dim) ->
+    normalised padded (..., state_dim) f32 (sincos / min_max / q01_q99 / none, constant dims -> 0).
+    Used on device by :meth:`Policy.sample_fn_raw` (the MJX loop observes raw proprio)."""
+    if len(spec.state_keys) != 1:
+        raise ValueError(f"embodiment {spec.name}: raw state comes from {len(spec.state_keys)} columns "
+                         f"{spec.state_keys}; the on-device transform supports one column")
+    key = spec.state_keys[0]
+    consts = []
+    for p in spec.state:
+        if p.norm in ("min_max", "q01_q99"):
+            s = stats[key]
+            get = (lambda k, s=s: np.asarray(s[k] if isinstance(s, dict) else getattr(s, k), np.float32).reshape(-1))
+            lo_k, hi_k = ("min", "max") if p.norm == "min_max" else ("q01", "q99")
+            consts.append((get(lo_k)[p.start:p.end], get(hi_k)[p.start:p.end]))
+        elif p.norm in ("sincos", "none"):
+            consts.append(None)
+        else:
+            raise ValueError(f"embodiment {spec.name}: unknown state normalisation {p.norm!r}")
+
+    def fn(raw: jax.Array) -> jax.Array:
+        raw = jnp.asarray(raw, jnp.float32)
+        pieces = []
+        for p, c in zip(spec.state, consts, strict=True):
+            x = raw[..., p.start:p.end]
+            if p.norm == "sincos":
+                pieces += [jnp.sin(x), jnp.cos(x)]
+            elif p.norm == "none":
+                pieces.append(x)
+            else:
+                lo, hi = c
+                ok = (hi - lo) > 1e-8
+                pieces.append(jnp.where(ok, 2.0 * (x - lo) / np.where(ok, hi - lo, 1.0) - 1.0, 0.0))
+        y = jnp.concatenate(pieces, axis=-1)
+        return jnp.pad(y, [(0, 0)] * (y.ndim - 1) + [(0, spec.state_dim - y.shape[-1])])
+
+    return fn
 
 
 def action_affine(spec, stats: dict, action_dim: int) -> tuple[np.ndarray, np.ndarray]:
@@ -387,9 +486,14 @@ def load_policy(checkpoint_dir: str, *, embodiment: str | None = None, max_batch
         def state_fn(raw: np.ndarray, spec=spec, key=key, stats=stats) -> np.ndarray:
             return spec.normalize_state({key: raw}, stats)[0]
 
+        state_fn_jax = state_transform_jax(spec, stats)
+    else:
+        state_fn_jax = None
+
     policy = Policy.create(
         cfg, params, table.prompts, np.asarray(table.table), action_scale=scale, action_offset=offset,
-        embodiment_id=spec.slot, state_fn=state_fn, raw_state_dim=raw_dim, max_batch=max_batch, seed=seed,
+        embodiment_id=spec.slot, state_fn=state_fn, state_fn_jax=state_fn_jax, raw_state_dim=raw_dim,
+        max_batch=max_batch, seed=seed,
         metadata={"checkpoint": str(Path(checkpoint_dir).absolute()), "step": extras.get("step"),
                   "embodiment": name, "raw_action_dim": spec.raw_action_dim},
     )
