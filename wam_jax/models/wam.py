@@ -26,7 +26,6 @@ The VAE is frozen (its encoder output is stop-gradiented). Dropout needs ``rngs=
 
 from __future__ import annotations
 
-import functools
 from typing import Any
 
 import flax.linen as nn
@@ -57,11 +56,12 @@ class MotionWAM(nn.Module):
     """The composed model. Params top-level keys: ``video``, ``vae``, ``text``, ``motion``."""
 
     cfg: ModelConfig
+    remat: str = "none"  # Video-DiT block remat ("none" | "full" | "dots"); training passes train.remat
 
     def setup(self):
         c = self.cfg
         dtype = jnp.dtype(c.compute_dtype)
-        self.video = VideoDiT(c.video, dtype)
+        self.video = VideoDiT(c.video, dtype, remat=self.remat)
         self.vae = WanVAE(c.vae, dtype)
         self.text = TextEncoder(c.text, c.video.text_embed_dim)
         self.motion = MotionDiT(c.motion, dtype)
@@ -299,6 +299,23 @@ def inference_params(params: dict, dtype: Any = jnp.bfloat16) -> dict:
     return jax.tree.map(cast, nn.unbox(params))
 
 
+def truncate_video_blocks(cfg: ModelConfig, params: dict) -> dict:
+    """Serving params for the one-pass regime: keep only Video-DiT blocks 0..hook_block (and no output layer).
+
+    With ``wam.future_flow_steps == 1`` the policy never runs blocks after the hook, but slicing the
+    stacked (num_blocks, ...) block params inside the jitted chunk can cost a copy of the kept slices
+    per call; slicing once here avoids it. Raises for ``future_flow_steps > 1`` (full passes needed).
+    """
+    if cfg.wam.future_flow_steps != 1:
+        raise ValueError("truncate_video_blocks needs wam.future_flow_steps == 1 (the iterative regime runs "
+                         f"full Video-DiT passes), got {cfg.wam.future_flow_steps}")
+    params = nn.unbox(params)
+    n = cfg.video.hook_block + 1
+    video = dict(params["video"])
+    video["blocks"] = jax.tree.map(lambda x: x[:n], video["blocks"])
+    return {**params, "video": video}
+
+
 def cached_text_config(cfg: ModelConfig) -> ModelConfig:
     """The config of a model that takes pre-projected text contexts (B, N, crossattn_dim) as prompt rows.
 
@@ -335,16 +352,10 @@ def cache_text(cfg: ModelConfig, params: dict, prompt_rows: Array) -> tuple[Mode
     return cached_text_config(cfg), {**params, "video": video, "text": {}}, ctx
 
 
-@functools.partial(jax.jit, static_argnums=(1, 2, 3))
-def _scaled_normal(key: Array, shape: tuple[int, ...], dtype: Any, std: float) -> Array:
-    # one small executable per distinct (shape, dtype, std): compiles in well under a second each
-    return (jax.random.normal(key, shape, jnp.float32) * std).astype(dtype)
-
-
 def random_init(model: MotionWAM, rng: Array, batch: dict, prompt_rows: Array | None = None,
                 dtype: Any = jnp.float32) -> dict:
     """Fast random params of ``model`` (tests, benchmarks): shapes from ``jax.eval_shape`` of
-    :meth:`MotionWAM.init_all`, values drawn leaf by leaf by small jitted samplers (no model compile).
+    :meth:`MotionWAM.init_all`, values from one jitted normal draw sliced into the leaves (no model compile).
 
     Kernels/tables ~ N(0, 1/fan_in) (fan-in excludes the scan ``layers`` axis and the embodiment-slot
     axis) in ``dtype``; norm scales 1; biases 0. Not the training init (use ``init_all`` for that).
@@ -357,19 +368,33 @@ def random_init(model: MotionWAM, rng: Array, batch: dict, prompt_rows: Array | 
     shapes = nn.unbox(jax.eval_shape(lambda k, r: model.init_all(k, batch, r), rng, rows_spec))["params"]
     leaves, treedef = jax.tree_util.tree_flatten_with_path(shapes)
 
-    keys = jax.random.split(rng, len(leaves))
-    out = []
-    for k, (path, s) in zip(keys, leaves, strict=True):
+    kinds = []  # (kind, std) per leaf; one normal draw over all random leaves keeps the compile tiny
+    for path, s in leaves:
         name = jax.tree_util.keystr(path)
         if "norm" in name.lower() and not name.endswith("['kernel']"):
-            out.append(jnp.ones(s.shape, s.dtype))  # norm scales (also the scanned (L, d) ones)
+            kinds.append(("ones", 0.0))  # norm scales (also the scanned (L, d) ones)
         elif len(s.shape) >= 2:
             stacked = "['layers']" in name or (name.startswith("['motion']") and len(s.shape) == 3)
             fan_in = 2500 if "pos_embed" in name else math.prod(s.shape[1:-1] if stacked else s.shape[:-1])
-            out.append(_scaled_normal(k, tuple(s.shape), jnp.dtype(dtype), 1.0 / math.sqrt(fan_in)))
+            kinds.append(("normal", 1.0 / math.sqrt(fan_in)))
         else:
-            out.append(jnp.zeros(s.shape, s.dtype))
-    params = jax.tree_util.tree_unflatten(treedef, out)
+            kinds.append(("zeros", 0.0))
+    total = sum(math.prod(s.shape) for (_, s), (k, _) in zip(leaves, kinds, strict=True) if k == "normal")
+
+    @jax.jit
+    def make(key):
+        z = jax.random.normal(key, (total,), jnp.float32)
+        out, off = [], 0
+        for (_, s), (kind, std) in zip(leaves, kinds, strict=True):
+            if kind == "normal":
+                n = math.prod(s.shape)
+                out.append((z[off:off + n].reshape(s.shape) * std).astype(dtype))
+                off += n
+            else:
+                out.append((jnp.ones if kind == "ones" else jnp.zeros)(s.shape, s.dtype))
+        return jax.tree_util.tree_unflatten(treedef, out)
+
+    params = make(rng)
     return ensure_param_keys({"params": params})["params"]
 
 

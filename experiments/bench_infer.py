@@ -1,0 +1,448 @@
+"""Inference latency of one MotionWAM action chunk (batch 1), JAX vs a PyTorch/diffusers reference.
+
+    WAM_SYSTEM_PYTHON=1 make bench-infer ARGS="--config cosmos2b --run.out $OUT/bench_infer.json"   # GPU
+    python -m experiments.bench_infer --config tiny --run.iters 3 --run.warmup 1                    # CPU smoke
+
+One chunk = one-frame VAE encode (224x224 -> 1x28x28x16) + the hooked Video-DiT pass (3 latent frames,
+588 tokens, blocks 0..hook_block, pure-noise future latents) + 4 Euler steps of the Motion DiT -> (1, 16, 66).
+Params are random (:func:`wam_jax.models.wam.random_init`: fan-in scaled normal), created on the device
+in the compute dtype (no checkpoint, no host copy of 2B weights). Measured, each after warm-up, timer stopped on ``block_until_ready``:
+
+  * JAX stages, each its own jit: ``vae_encode``, ``video_hooked`` (text embedding + projection +
+    blocks 0..k), ``motion_4steps`` (state token, video K/V, 4 velocity passes);
+  * ``chunk``: the whole chunk as ONE jit (``MotionWAM.sample_actions``), prompt rows in;
+  * ``chunk_cached_text``: the same with the prompt's text projection computed once per prompt
+    (:func:`wam_jax.models.wam.cache_text`);
+  * ``chunk_serving``: + Video-DiT block params sliced to blocks 0..hook_block once
+    (:func:`wam_jax.models.wam.truncate_video_blocks`), the layout a policy server would hold;
+  * the PyTorch reference in the same process: diffusers ``AutoencoderKLWan`` (one frame) +
+    ``CosmosTransformer3DModel`` built with hook_block + 1 blocks (output = block-k activations) + a
+    torch DiT-B head of the same shape (K/V cached across the 4 steps), bf16, eager and torch.compile.
+
+Prints a table and writes JSON (median / p99 / mean ms, Hz, XLA FLOP counts, ratios) to ``--run.out``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+import traceback
+
+import numpy as np
+
+from wam_jax import configs
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchArgs:
+    out: str = "runs/bench_infer.json"
+    iters: int = 50  # timed calls per measurement
+    warmup: int = 5
+    batch: int = 1
+    seed: int = 0
+    torch_ref: bool = True  # run the PyTorch/diffusers reference pipeline
+    torch_compile: bool = True  # also time the torch.compile'd reference (GPU only)
+    iterative_steps: int = 0  # >1: also time a chunk with wam.future_flow_steps = this (Cosmos-Policy-like)
+
+
+def _stats(ms: list[float]) -> dict:
+    a = np.asarray(ms, np.float64)
+    med = float(np.median(a))
+    return {"median_ms": med, "p99_ms": float(np.percentile(a, 99)), "mean_ms": float(a.mean()),
+            "min_ms": float(a.min()), "n": int(a.size), "hz": 1e3 / med}
+
+
+def _time(fn, args, iters: int, warmup: int, sync) -> dict:
+    for _ in range(warmup):
+        sync(fn(*args))
+    ms = []
+    for _ in range(iters):
+        t = time.perf_counter()
+        sync(fn(*args))
+        ms.append((time.perf_counter() - t) * 1e3)
+    return _stats(ms)
+
+
+def _flops(jitted, *args) -> float | None:
+    try:
+        ca = jitted.lower(*args).compile().cost_analysis()
+        ca = ca[0] if isinstance(ca, list | tuple) else ca
+        return float(ca.get("flops")) if ca and ca.get("flops") is not None else None
+    except Exception:  # noqa: BLE001 - cost analysis is optional information
+        return None
+
+
+# ------------------------------------------------------------------------------------------ JAX
+def bench_jax(cfg, args: BenchArgs) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from wam_jax.models.wam import (
+        MotionWAM,
+        cache_text,
+        dummy_batch,
+        dummy_prompt_rows,
+        random_init,
+        truncate_video_blocks,
+    )
+
+    m = cfg.model
+    dt = jnp.dtype(m.compute_dtype)
+    model = MotionWAM(m)
+    B = args.batch
+    rs = np.random.default_rng(args.seed)
+    hw = (m.wam.image_size, m.wam.image_size * m.wam.num_views)
+    frame = jnp.asarray(rs.integers(0, 256, (B, *hw, 3), dtype=np.uint8))
+    state = jnp.asarray(rs.uniform(-1, 1, (B, m.motion.state_dim)), jnp.float32)
+    eid = jnp.zeros((B,), jnp.int32)
+    rows0 = dummy_prompt_rows(m, B)
+    if rows0.dtype == jnp.int32:
+        rows = jnp.asarray(rs.integers(0, 256, rows0.shape), jnp.int32)
+    else:
+        rows = jax.random.normal(jax.random.PRNGKey(1), rows0.shape, jnp.float32).astype(rows0.dtype)
+    key = jax.random.PRNGKey(args.seed)
+
+    t0 = time.perf_counter()
+    batch = jax.tree.map(jnp.asarray, dummy_batch(m, B, stage=2))
+    params = random_init(model, jax.random.PRNGKey(args.seed), batch, rows, dt)
+    jax.block_until_ready(params)
+    res: dict = {"param_init_s": time.perf_counter() - t0}
+    n_params = sum(x.size for x in jax.tree.leaves(params))
+    res["params_total"] = int(n_params)
+
+    def app(method):
+        return lambda p, *a: model.apply({"params": p}, *a, method=method)
+
+    f_vae = jax.jit(app(lambda mod, f: mod.encode_frames(f[:, None])))
+    f_video = jax.jit(app(lambda mod, c, r, k: mod.video_features(c, mod.text_embeddings(r), k)))
+    f_motion = jax.jit(app(lambda mod, f, s, e, k: mod.motion.sample(mod.motion.context(s, f, e), k)))
+    f_chunk = jax.jit(app(MotionWAM.sample_actions))
+    sync = jax.block_until_ready
+
+    compile_s = {}
+    t = time.perf_counter()
+    cond = sync(f_vae(params, frame))
+    compile_s["vae_encode"] = time.perf_counter() - t
+    t = time.perf_counter()
+    feats = sync(f_video(params, cond, rows, key))
+    compile_s["video_hooked"] = time.perf_counter() - t
+    t = time.perf_counter()
+    acts = sync(f_motion(params, feats, state, eid, key))
+    compile_s["motion_4steps"] = time.perf_counter() - t
+    t = time.perf_counter()
+    chunk = sync(f_chunk(params, frame, state, rows, eid, key))
+    compile_s["chunk"] = time.perf_counter() - t
+    res["shapes"] = {"cond_latent": list(cond.shape), "features": list(feats.shape), "actions": list(chunk.shape)}
+    if not (np.isfinite(np.asarray(chunk, np.float32)).all() and np.isfinite(np.asarray(acts, np.float32)).all()):
+        raise RuntimeError("non-finite actions from the random-param chunk; the benchmark would time garbage")
+
+    stages = {
+        "vae_encode": (f_vae, (params, frame)),
+        "video_hooked": (f_video, (params, cond, rows, key)),
+        "motion_4steps": (f_motion, (params, feats, state, eid, key)),
+        "chunk": (f_chunk, (params, frame, state, rows, eid, key)),
+    }
+    # text projection cached once per prompt (exact; see wam.cache_text)
+    c_cfg, c_params, ctx = cache_text(m, params, rows)
+    c_model = MotionWAM(c_cfg)
+    f_chunk_c = jax.jit(lambda p, *a: c_model.apply({"params": p}, *a, method=MotionWAM.sample_actions))
+    t = time.perf_counter()
+    chunk_c = sync(f_chunk_c(c_params, frame, state, ctx, eid, key))
+    compile_s["chunk_cached_text"] = time.perf_counter() - t
+    res["cached_text_max_abs_diff"] = float(jnp.max(jnp.abs(chunk_c.astype(jnp.float32) - chunk.astype(jnp.float32))))
+    stages["chunk_cached_text"] = (f_chunk_c, (c_params, frame, state, ctx, eid, key))
+    # + Video-DiT block params sliced to 0..hook_block once (no per-call slice of the stacked params)
+    s_params = truncate_video_blocks(c_cfg, c_params)
+    chunk_s = sync(f_chunk_c(s_params, frame, state, ctx, eid, key))
+    res["serving_max_abs_diff"] = float(jnp.max(jnp.abs(chunk_s.astype(jnp.float32) - chunk.astype(jnp.float32))))
+    stages["chunk_serving"] = (f_chunk_c, (s_params, frame, state, ctx, eid, key))
+    if args.iterative_steps > 1:
+        it_model = MotionWAM(dataclasses.replace(m, wam=dataclasses.replace(m.wam, future_flow_steps=args.iterative_steps)))
+        f_it = jax.jit(lambda p, *a: it_model.apply({"params": p}, *a, method=MotionWAM.sample_actions))
+        t = time.perf_counter()
+        sync(f_it(params, frame, state, rows, eid, key))
+        compile_s[f"chunk_iterative_{args.iterative_steps}"] = time.perf_counter() - t
+        stages[f"chunk_iterative_{args.iterative_steps}"] = (f_it, (params, frame, state, rows, eid, key))
+    res["compile_s"] = compile_s
+
+    timing, flops = {}, {}
+    for name, (fn, a) in stages.items():
+        timing[name] = _time(fn, a, args.iters, args.warmup, sync)
+        fl = _flops(fn, *a)
+        if fl:
+            flops[name] = fl
+            timing[name]["tflop_per_s"] = fl / (timing[name]["median_ms"] * 1e-3) / 1e12
+    res["timing"] = timing
+    res["xla_flops"] = flops
+    res["stage_sum_ms"] = sum(timing[k]["median_ms"] for k in ("vae_encode", "video_hooked", "motion_4steps"))
+    return res
+
+
+# ----------------------------------------------------------------------------------------- torch
+def _torch_head(torch, mcfg, video_dim: int, dtype, device):
+    """A torch DiT-B motion head of the same shape (one embodiment slot gathered, K/V cached)."""
+    nn = torch.nn
+    F = torch.nn.functional
+    D, Hd, heads = mcfg.width, mcfg.hidden_size, mcfg.num_heads
+
+    def sinus(t, dim, flip, shift):
+        half = dim // 2
+        f = torch.exp(-math.log(10000.0) * torch.arange(half, device=t.device, dtype=torch.float32) / (half - shift))
+        a = t.float()[..., None] * f
+        return torch.cat([a.cos(), a.sin()] if flip else [a.sin(), a.cos()], -1)
+
+    class Block(nn.Module):
+        def __init__(self, cross):
+            super().__init__()
+            self.cross = cross
+            self.ada = nn.Linear(D, 2 * D)
+            self.q, self.o = nn.Linear(D, D), nn.Linear(D, D)
+            kv_in = video_dim if cross else D
+            self.k, self.v = nn.Linear(kv_in, D), nn.Linear(kv_in, D)
+            self.ff1, self.ff2 = nn.Linear(D, int(mcfg.mlp_ratio * D)), nn.Linear(int(mcfg.mlp_ratio * D), D)
+
+        def kv(self, f):
+            b, s, _ = f.shape
+            return (self.k(f).view(b, s, heads, -1).transpose(1, 2), self.v(f).view(b, s, heads, -1).transpose(1, 2))
+
+        def forward(self, x, temb, kv):
+            scale, shift = self.ada(F.silu(temb)).chunk(2, -1)
+            h = F.layer_norm(x, (D,), eps=1e-5) * (1 + scale[:, None]) + shift[:, None]
+            b, n, _ = h.shape
+            q = self.q(h).view(b, n, heads, -1).transpose(1, 2)
+            k, v = kv if self.cross else self.kv(h)
+            a = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(b, n, D)
+            x = x + self.o(a)
+            return x + self.ff2(F.gelu(self.ff1(F.layer_norm(x, (D,), eps=1e-5)), approximate="tanh"))
+
+    class Head(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.s1, self.s2 = nn.Linear(mcfg.state_dim, Hd), nn.Linear(Hd, D)
+            self.a1, self.a2, self.a3 = nn.Linear(mcfg.action_dim, D), nn.Linear(2 * D, D), nn.Linear(D, D)
+            self.pos = nn.Parameter(torch.randn(mcfg.max_seq_len, D) * 0.02)
+            self.t1, self.t2 = nn.Linear(256, D), nn.Linear(D, D)
+            self.blocks = nn.ModuleList([Block(i % 2 == 0) for i in range(mcfg.num_blocks)])
+            self.norm_out, self.proj = nn.Linear(D, 2 * D), nn.Linear(D, Hd)
+            self.d1, self.d2 = nn.Linear(Hd, Hd), nn.Linear(Hd, mcfg.action_dim)
+
+        def forward(self, feats, state, noise):
+            H = mcfg.horizon
+            s = self.s2(F.relu(self.s1(state[:, None])))
+            kvs = [blk.kv(feats) if blk.cross else None for blk in self.blocks]
+            x_a = noise
+            n = mcfg.num_inference_steps
+            for i in range(n):
+                t = torch.full((noise.shape[0],), 1.0 - i / n, device=noise.device)
+                bucket = torch.floor(t * mcfg.num_timestep_buckets)
+                temb = self.t2(F.silu(self.t1(sinus(bucket, 256, True, 1.0).to(dtype))))
+                a = self.a1(x_a.to(dtype))
+                tau = sinus(bucket, D, False, 0.0).to(dtype)[:, None].expand(-1, H, -1)
+                a = self.a3(F.silu(self.a2(torch.cat([a, tau], -1)))) + self.pos[:H]
+                x = torch.cat([s, a], 1)
+                for blk, kv in zip(self.blocks, kvs, strict=True):
+                    x = blk(x, temb, kv)
+                shift, scale = self.norm_out(F.silu(temb)).chunk(2, -1)
+                x = F.layer_norm(x, (D,), eps=1e-6) * (1 + scale[:, None]) + shift[:, None]
+                v = self.d2(F.relu(self.d1(self.proj(x[:, -H:]))))
+                x_a = x_a - v.float() / n
+            return x_a
+
+    return Head().to(device=device, dtype=dtype).eval()
+
+
+def bench_torch(cfg, args: BenchArgs, deadline: float) -> dict:
+    """Reference pipeline in PyTorch (diffusers 0.42.1 modules + a torch DiT-B head)."""
+    import torch
+    from diffusers import AutoencoderKLWan, CosmosTransformer3DModel
+
+    m = cfg.model
+    v, vae_c, w = m.video, m.vae, m.wam
+    dev = "cuda" if torch.cuda.is_available() else "cpu"
+    dtype = torch.bfloat16 if m.compute_dtype == "bfloat16" else torch.float32
+    B = args.batch
+    res: dict = {"device": torch.cuda.get_device_name() if dev == "cuda" else "cpu", "torch": torch.__version__,
+                 "dtype": str(dtype)}
+    import diffusers
+
+    res["diffusers"] = diffusers.__version__
+    torch.manual_seed(args.seed)
+    t0 = time.perf_counter()
+    with torch.device(dev):
+        tr = CosmosTransformer3DModel(
+            # 16 latent + condition-mask + padding-mask channels; the zero padding channel is concatenated
+            # here (concat_padding_mask=False) so diffusers needs no torchvision resize: same compute.
+            in_channels=v.latent_channels + 2, out_channels=v.latent_channels, num_attention_heads=v.num_heads,
+            attention_head_dim=v.model_channels // v.num_heads, num_layers=v.hook_block + 1,  # truncated at the hook
+            mlp_ratio=v.mlp_ratio, text_embed_dim=v.crossattn_dim, adaln_lora_dim=v.adaln_lora_dim,
+            max_size=(v.max_latent_frames, v.max_patches_hw * v.patch_spatial, v.max_patches_hw * v.patch_spatial),
+            patch_size=(v.patch_temporal, v.patch_spatial, v.patch_spatial),
+            rope_scale=(v.rope_t_extrapolation, v.rope_h_extrapolation, v.rope_w_extrapolation),
+            concat_padding_mask=False, extra_pos_embed_type=None, use_crossattn_projection=v.use_crossattn_projection,
+            crossattn_proj_in_channels=v.text_embed_dim, encoder_hidden_states_channels=v.crossattn_dim,
+        )
+        vae = AutoencoderKLWan(base_dim=vae_c.base_dim, z_dim=vae_c.z_dim, dim_mult=list(vae_c.dim_mult),
+                               num_res_blocks=vae_c.num_res_blocks, temperal_downsample=list(vae_c.temporal_downsample),
+                               latents_mean=list(vae_c.latents_mean), latents_std=list(vae_c.latents_std))
+
+    class PassNorm(torch.nn.Module):
+        def forward(self, x, *a, **k):
+            return x
+
+    tr.norm_out, tr.proj_out = PassNorm(), torch.nn.Identity()  # the output is the block-k activations
+    tr = tr.to(dtype).eval()
+    vae = vae.to(dtype).eval()
+    head = _torch_head(torch, m.motion, v.model_channels, dtype, dev)
+    res["init_s"] = time.perf_counter() - t0
+    res["params"] = {"transformer_hooked": sum(p.numel() for p in tr.parameters()),
+                     "vae": sum(p.numel() for p in vae.parameters()), "head_one_slot": sum(p.numel() for p in head.parameters())}
+
+    hw = (w.image_size, w.image_size * w.num_views)
+    h, wl = hw[0] // 8, hw[1] // 8
+    T = 1 + (w.num_frames - 1) // 4
+    p, pt = v.patch_spatial, v.patch_temporal
+    mean = torch.tensor(vae_c.latents_mean, device=dev, dtype=torch.float32).view(1, -1, 1, 1, 1)
+    std = torch.tensor(vae_c.latents_std, device=dev, dtype=torch.float32).view(1, -1, 1, 1, 1)
+    frame = torch.randint(0, 256, (B, *hw, 3), dtype=torch.uint8, device=dev)
+    state = torch.rand(B, m.motion.state_dim, device=dev, dtype=dtype) * 2 - 1
+    text = torch.randn(B, m.text.max_tokens, v.text_embed_dim if v.use_crossattn_projection else v.crossattn_dim,
+                       device=dev, dtype=dtype)
+    cond_mask = torch.zeros(B, 2, T, h, wl, device=dev, dtype=dtype)  # [condition mask, padding mask]
+    cond_mask[:, 0, 0] = 1
+    timestep = torch.full((B, 1, T, 1, 1), w.feature_sigma, device=dev, dtype=torch.float32)
+    timestep[:, :, 0] = w.cond_frame_time
+    inv = (0, 2, 4, 6, 5, 7, 3, 1)  # inverse of diffusers' unpatchify permutation
+
+    def encode(fr):
+        x = (fr.permute(0, 3, 1, 2)[:, :, None].to(torch.float32) / 127.5 - 1.0).to(dtype)
+        z = vae.encode(x).latent_dist.mode().float()
+        return ((z - mean) / std).to(dtype)
+
+    def video(cond):
+        noise = torch.randn(B, v.latent_channels, T - 1, h, wl, device=dev, dtype=dtype)
+        hs = torch.cat([cond, noise], 2)
+        out = tr(hs, timestep, text, condition_mask=cond_mask, return_dict=False)[0]
+        # (B, C/(p*p*pt), T, H, W) view of the activations -> tokens (B, T*H/p*W/p, D)
+        x = out.view(B, -1, T // pt, pt, h // p, p, wl // p, p).permute(*inv)
+        return x.reshape(B, (T // pt) * (h // p) * (wl // p), v.model_channels)
+
+    def motion(feats):
+        noise = torch.randn(B, m.motion.horizon, m.motion.action_dim, device=dev, dtype=torch.float32)
+        return head(feats, state, noise)
+
+    def chunk(fr):
+        return motion(video(encode(fr)))
+
+    sync = (lambda x: torch.cuda.synchronize()) if dev == "cuda" else (lambda x: None)
+    timing = {}
+    with torch.inference_mode():
+        cond = encode(frame)
+        feats = video(cond)
+        res["shapes"] = {"cond_latent": list(cond.shape), "features": list(feats.shape)}
+        fns = {"vae_encode": (encode, (frame,)), "video_hooked": (video, (cond,)), "motion_4steps": (motion, (feats,)),
+               "chunk": (chunk, (frame,))}
+        for name, (fn, a) in fns.items():
+            timing[f"eager/{name}"] = _time(fn, a, args.iters, args.warmup, sync)
+        if args.torch_compile and dev == "cuda":
+            for name, fn_src in (("video_hooked", video), ("motion_4steps", motion), ("chunk", chunk)):
+                if time.perf_counter() > deadline:
+                    timing[f"compile/{name}"] = {"skipped": "time budget"}
+                    continue
+                try:
+                    t = time.perf_counter()
+                    fn = torch.compile(fn_src)
+                    a = fns[name][1]
+                    for _ in range(2):
+                        sync(fn(*a))
+                    cs = time.perf_counter() - t
+                    timing[f"compile/{name}"] = {**_time(fn, a, args.iters, args.warmup, sync), "compile_s": cs}
+                except Exception as e:  # noqa: BLE001 - report the failure, keep the eager numbers
+                    timing[f"compile/{name}"] = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
+    res["timing"] = timing
+    return res
+
+
+# ------------------------------------------------------------------------------------------ main
+def _print(res: dict) -> None:
+    print(f"\ninference benchmark: config={res['config']} device={res['device']} batch={res['batch']} "
+          f"dtype={res['compute_dtype']}")
+    print(f"{'measurement':<40}{'median ms':>11}{'p99 ms':>10}{'Hz':>10}{'TFLOP/s':>10}")
+    for name, r in res.get("jax", {}).get("timing", {}).items():
+        print(f"{'jax/' + name:<40}{r['median_ms']:>11.3f}{r['p99_ms']:>10.3f}{r['hz']:>10.1f}"
+              f"{r.get('tflop_per_s', float('nan')):>10.1f}")
+    for name, r in res.get("torch", {}).get("timing", {}).items():
+        if "median_ms" in r:
+            print(f"{'torch/' + name:<40}{r['median_ms']:>11.3f}{r['p99_ms']:>10.3f}{r['hz']:>10.1f}")
+        else:
+            print(f"{'torch/' + name:<40}  {r}")
+    for k, val in res.get("ratios", {}).items():
+        print(f"ratio {k}: {val:.2f}x")
+    if "goal" in res:
+        print(res["goal"])
+
+
+def run(cfg, args: BenchArgs) -> dict:
+    import jax
+
+    deadline = time.perf_counter() + float(os.environ.get("WAM_BENCH_TORCH_BUDGET_S", "400"))
+    res: dict = {"config": cfg.name, "device": str(jax.devices()[0].device_kind), "backend": jax.default_backend(),
+                 "jax": jax.__version__, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+                 "batch": args.batch, "compute_dtype": cfg.model.compute_dtype, "command": " ".join(sys.argv)}
+
+    def dump():
+        if args.out:
+            os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+            with open(args.out, "w") as f:
+                json.dump(res, f, indent=2)
+
+    res["jax"] = bench_jax(cfg, args)
+    dump()
+    if args.torch_ref:
+        try:
+            res["torch"] = bench_torch(cfg, args, deadline)
+        except Exception as e:  # noqa: BLE001 - the JAX numbers stand on their own; say why torch failed
+            res["torch"] = {"error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()[-2000:]}
+    jt = res["jax"]["timing"]
+    tt = res.get("torch", {}).get("timing", {})
+    ratios = {}
+    for tname in ("eager/chunk", "compile/chunk"):
+        if "median_ms" in tt.get(tname, {}):
+            ratios[f"torch_{tname.replace('/', '_')}_over_jax_chunk"] = tt[tname]["median_ms"] / jt["chunk"]["median_ms"]
+    res["ratios"] = ratios
+    best = min(jt[k]["median_ms"] for k in ("chunk", "chunk_cached_text", "chunk_serving"))
+    res["goal"] = (f"goal >= 100 Hz (10 ms) per chunk: {'MET' if best <= 10.0 else 'MISSED'} "
+                   f"(best JAX chunk {best:.2f} ms = {1e3 / best:.1f} Hz on {res['device']})")
+    dump()
+    _print(res)
+    return res
+
+
+@dataclasses.dataclass(frozen=True)
+class _Args:
+    cfg: configs.Config
+    run: BenchArgs
+
+
+def main(argv=None) -> None:
+    # JAX and torch share the GPU in this process: leave torch room (JAX's default preallocates 75%).
+    os.environ.setdefault("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.5")
+    import tyro
+
+    from wam_jax import cli
+
+    # module-level _Args (cli.parse_with_extra's locally defined dataclass does not resolve its postponed
+    # annotations under tyro)
+    name, rest = cli.split_preset(sys.argv[1:] if argv is None else list(argv), "cosmos2b")
+    args = tyro.cli(_Args, default=_Args(configs.get_config(name), BenchArgs()), args=rest,
+                    description="MotionWAM chunk-inference latency benchmark (JAX vs PyTorch). "
+                                "--config NAME picks the preset (default cosmos2b).")
+    print(f"# resolved config (preset {name!r})\n{configs.to_json(args.cfg)}", flush=True)
+    run(args.cfg, args.run)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,128 @@
+"""MotionWAM composition: param tree, gradient routing (detach_video_features), losses, sampling."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from wam_jax.configs import get_config
+from wam_jax.models.wam import (
+    PARAM_KEYS,
+    MotionWAM,
+    cache_text,
+    dummy_batch,
+    dummy_prompt_rows,
+    random_init,
+)
+
+CFG = get_config("tiny").model
+B = 2
+
+
+def _with_wam(**kw):
+    return dataclasses.replace(CFG, wam=dataclasses.replace(CFG.wam, **kw))
+
+
+@pytest.fixture(scope="module")
+def env():
+    model = MotionWAM(CFG)
+    batch = jax.tree.map(jnp.asarray, dummy_batch(CFG, B, stage=2, seed=0))
+    rows = jnp.asarray(np.random.default_rng(0).integers(1, 200, dummy_prompt_rows(CFG, B).shape), jnp.int32)
+    params = random_init(model, jax.random.PRNGKey(0), batch, rows)
+    side = CFG.wam.image_size // 8
+    latents = jax.random.normal(jax.random.PRNGKey(5), (B, 3, side, side, CFG.vae.z_dim), jnp.float32)
+    return model, params, batch, rows, latents
+
+
+def test_param_tree_keys(env):
+    _, params, _, _, _ = env
+    assert set(params) == set(PARAM_KEYS)
+    assert params["video"]["blocks"]["layers"]["self_attn"]["q_proj"]["kernel"].shape[0] == CFG.video.num_blocks
+    assert "pos_embed" in params["motion"]
+
+
+def _grads_of_motion_loss(cfg, params, batch, rows, latents):
+    model = MotionWAM(cfg)
+
+    def f(p):
+        _, m = model.apply({"params": p}, latents, rows, batch, 2, jax.random.PRNGKey(1), 2, True,
+                           method=MotionWAM.loss_from_latents)
+        return m["motion_loss"], m
+
+    return jax.jit(jax.grad(f, has_aux=True))(params)
+
+
+def _absmax(tree):
+    return max(float(jnp.max(jnp.abs(x))) for x in jax.tree.leaves(tree))
+
+
+@pytest.mark.parametrize("detach", [False, True])
+def test_motion_loss_gradient_reaches_video_unless_detached(env, detach):
+    _, params, batch, rows, latents = env
+    g, m = _grads_of_motion_loss(_with_wam(detach_video_features=detach), params, batch, rows, latents)
+    assert np.isfinite(float(m["motion_loss"])) and float(m["motion_loss"]) > 0
+    np.testing.assert_allclose(float(m["loss"]), float(m["motion_loss"]) + float(m["video_loss"]), rtol=1e-6)
+    assert _absmax(g["motion"]) > 0
+    assert _absmax(g["vae"]) == 0.0  # frozen VAE (latents given here; encode_frames stop-gradients)
+    hook = CFG.video.hook_block
+    layers = g["video"]["blocks"]["layers"]
+    after = jax.tree.map(lambda x: x[hook + 1:], layers)
+    assert _absmax(after) == 0.0  # blocks after the hook are not even computed
+    if detach:
+        assert _absmax(g["video"]) == 0.0 and _absmax(g["text"]) == 0.0  # exactly zero: stop-gradient
+    else:
+        upto = jax.tree.map(lambda x: x[: hook + 1], layers)
+        assert _absmax(upto) > 0 and _absmax(g["video"]["x_embedder"]) > 0 and _absmax(g["text"]) > 0
+        assert _absmax(g["video"]["final_layer"]) == 0.0  # the hooked pass has no output layer
+
+
+def test_stage_losses(env):
+    model, params, batch, rows, latents = env
+    f = jax.jit(lambda p, b, stage: model.apply({"params": p}, latents, rows, b, stage, jax.random.PRNGKey(2), 1,
+                                                True, method=MotionWAM.loss_from_latents), static_argnums=2)
+    video_only = {"frames": batch["frames"]}
+    l1, m1 = f(params, video_only, 1)  # stage 1 needs no motion keys
+    assert set(m1) >= {"loss", "video_loss"} and "motion_loss" not in m1
+    assert float(l1) == float(m1["video_loss"]) > 0
+    with pytest.raises(KeyError, match="missing"):
+        f(params, video_only, 2)
+    with pytest.raises(ValueError, match="stage"):
+        model.apply({"params": params}, latents, rows, batch, 4, jax.random.PRNGKey(2),
+                    method=MotionWAM.loss_from_latents)
+
+
+def test_sample_actions_fixed_seed(env):
+    model, params, batch, rows, _ = env
+    sample = jax.jit(lambda p, k: model.apply({"params": p}, batch["frames"][:, 0], batch["state"], rows,
+                                              batch["embodiment_id"], k, method=MotionWAM.sample_actions))
+    a = sample(params, jax.random.PRNGKey(11))
+    b = sample(params, jax.random.PRNGKey(11))
+    c = sample(params, jax.random.PRNGKey(12))
+    assert a.shape == (B, CFG.motion.horizon, CFG.motion.action_dim) and np.isfinite(np.asarray(a)).all()
+    np.testing.assert_array_equal(a, b)
+    assert float(jnp.max(jnp.abs(a - c))) > 1e-3
+
+
+def test_cached_text_and_iterative_features(env):
+    model, params, _, rows, latents = env
+    cond = latents[:, :1]
+    key = jax.random.PRNGKey(4)
+
+    def feats(cfg, p, r):
+        m = MotionWAM(cfg)
+        return jax.jit(lambda p, r: m.apply({"params": p}, cond, r, key,
+                                            method=lambda mod, c, r, k: mod.video_features(c, mod.text_embeddings(r), k))
+                       )(p, r)
+
+    f1 = feats(CFG, params, rows)
+    L = 3 * (latents.shape[2] // 2) * (latents.shape[3] // 2)
+    assert f1.shape == (B, L, CFG.video.model_channels)
+    # text projection cached once per prompt: identical features
+    c_cfg, c_params, ctx = cache_text(CFG, params, rows)
+    assert "crossattn_proj" not in c_params["video"] and ctx.shape == (B, CFG.text.max_tokens, CFG.video.crossattn_dim)
+    np.testing.assert_allclose(feats(c_cfg, c_params, ctx), f1, rtol=1e-5, atol=1e-5)
+    # future_flow_steps = 2: one denoising pass first, then the hooked pass -> different features
+    f2 = feats(_with_wam(future_flow_steps=2), params, rows)
+    assert f2.shape == f1.shape and float(jnp.max(jnp.abs(f2 - f1))) > 1e-4
