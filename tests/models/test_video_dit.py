@@ -13,6 +13,7 @@ import pytest
 
 from wam_jax.configs import get_config
 from wam_jax.models.video_dit import VideoDiT
+from wam_jax.nn.init import numpy_init
 
 B, T, H, W = 2, 3, 8, 6
 
@@ -26,8 +27,8 @@ def setup():
     cm = jnp.zeros((B, T)).at[:, 0].set(1.0)
     ts = jnp.full((B, T), 0.7).at[:, 0].set(1e-4)
     txt = jax.random.normal(k2, (B, 5, cfg.text_embed_dim))
-    boxed = model.init(k3, lat, cm, ts, txt)
-    params = nn.unbox(boxed)
+    boxed = numpy_init(jax.eval_shape(lambda: model.init(k3, lat, cm, ts, txt)), seed=3)
+    params = jax.tree_util.tree_map(jnp.asarray, nn.unbox(boxed))
     fwd = jax.jit(lambda p, *a: model.apply(p, *a))
     return cfg, model, boxed, params, fwd, (lat, cm, ts, txt)
 

@@ -1,7 +1,8 @@
 """Convert PyTorch Cosmos-Predict2.5 DiT and Wan2.1 VAE weights to an orbax checkpoint.
 
-  python -m wam_jax.convert --config cosmos2b --dit model_ema_bf16.pt --vae tokenizer.pth \
-      --out runs/cosmos2b_converted [config overrides, e.g. --model.video.num-blocks 28]
+  python -m wam_jax.convert --config cosmos2b --dit model_ema_bf16.pt --vae tokenizer.pth --out DIR
+
+(config overrides such as --model.video.num-blocks 28 may follow.)
 
 Either file may be omitted. Layouts (official Cosmos/Wan vs diffusers) are detected from the keys, or
 forced with --dit-layout / --vae-layout. The conversion is strict: any missing, unexpected or

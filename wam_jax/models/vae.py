@@ -1,0 +1,257 @@
+"""Wan2.1 causal 3D VAE (the Cosmos-Predict2.5 tokenizer) in Flax linen, channels-last.
+
+Video (B, F, H, W, 3) in [-1, 1] with F = 1 + 4k  <->  latents (B, 1 + k, H/8, W/8, z_dim).
+
+* Causal convs pad time by (2, 0) (two zero frames in front), space by 1; 1x1x1 convs are unpadded.
+* "RMS norm" = L2-normalise over channels * sqrt(C) * gamma, in fp32.
+* Temporal down/up-sampling lets the first frame bypass the temporal conv, so latent frame 0 depends
+  on pixel frame 0 only: encoding the first frame alone gives latent frame 0 of any clip (tested).
+* Wan runs the clip in chunks (1 frame, then 4) with a 2-frame feature cache; that is exactly a
+  one-shot causal convolution over the whole clip, which is what this module computes.
+* ``encode`` returns the normalised posterior mean ((mu - mean_c) / std_c, deterministic);
+  ``decode`` inverts the normalisation and clamps to [-1, 1] (as Wan and diffusers do).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from wam_jax.configs import VAEConfig
+from wam_jax.nn.attention import attention
+from wam_jax.nn.axes import Dense, dense_init, logical_param
+
+
+def frames_to_unit(frames: Any) -> jax.Array:
+    """uint8 frames (any shape, values 0..255) -> float32 in [-1, 1]."""
+    frames = jnp.asarray(frames)
+    if frames.dtype != jnp.uint8:
+        raise ValueError(f"frames_to_unit expects uint8 frames, got {frames.dtype}")
+    return frames.astype(jnp.float32) / 127.5 - 1.0
+
+
+class CausalConv3d(nn.Module):
+    """3D conv on (B, F, H, W, C); kernel (kt, kh, kw) stored DHWIO with axes (.., conv_in, conv_out).
+
+    ``causal_pad``: pad time by (kt - 1, 0) and space by (kh // 2, kw // 2); False = no padding at all
+    (the stride-2 temporal conv of ``downsample3d``).
+    """
+
+    features: int
+    kernel: tuple[int, int, int] = (3, 3, 3)
+    stride: tuple[int, int, int] = (1, 1, 1)
+    causal_pad: bool = True
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        kt, kh, kw = self.kernel
+        w = logical_param(self, "kernel", dense_init(), (kt, kh, kw, x.shape[-1], self.features),
+                          (None, None, None, "conv_in", "conv_out"))
+        b = logical_param(self, "bias", nn.initializers.zeros, (self.features,), ("conv_out",))
+        if self.causal_pad:
+            pad = [(kt - 1, 0), (kh // 2, kh // 2), (kw // 2, kw // 2)]
+        else:
+            pad = [(0, 0)] * 3
+        y = jax.lax.conv_general_dilated(
+            x.astype(self.dtype), w.astype(self.dtype), window_strides=self.stride, padding=pad,
+            dimension_numbers=("NDHWC", "DHWIO", "NDHWC"), preferred_element_type=self.dtype,
+        )
+        return y + b.astype(self.dtype)
+
+
+class ChannelRMSNorm(nn.Module):
+    """Wan "RMS_norm": x / max(||x||_2, 1e-12) * sqrt(C) * gamma over channels (fp32 math)."""
+
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        c = x.shape[-1]
+        gamma = logical_param(self, "gamma", nn.initializers.ones, (c,), ("norm",))
+        xf = x.astype(jnp.float32)
+        nrm = jnp.sqrt(jnp.sum(jnp.square(xf), axis=-1, keepdims=True))
+        return (xf / jnp.maximum(nrm, 1e-12) * np.sqrt(c) * gamma).astype(self.dtype)
+
+
+class ResidualBlock(nn.Module):
+    """[norm, SiLU, conv3, norm, SiLU, (dropout 0), conv3] + shortcut (1x1x1 conv when in != out)."""
+
+    out_dim: int
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        dt = self.dtype
+        if x.shape[-1] != self.out_dim:
+            h = CausalConv3d(self.out_dim, (1, 1, 1), dtype=dt, name="shortcut")(x)
+        else:
+            h = x
+        y = nn.silu(ChannelRMSNorm(dt, name="norm1")(x))
+        y = CausalConv3d(self.out_dim, dtype=dt, name="conv1")(y)
+        y = nn.silu(ChannelRMSNorm(dt, name="norm2")(y))
+        y = CausalConv3d(self.out_dim, dtype=dt, name="conv2")(y)
+        return y + h
+
+
+class AttentionBlock(nn.Module):
+    """Per-frame single-head spatial self-attention (1x1 qkv / proj convs as Dense), residual."""
+
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        b, f, h, w, c = x.shape
+        y = ChannelRMSNorm(self.dtype, name="norm")(x).reshape(b * f, h * w, c)
+        qkv = Dense(3 * c, axes=("conv_in", "conv_out"), use_bias=True, dtype=self.dtype, name="to_qkv")(y)
+        q, k, v = jnp.split(qkv, 3, axis=-1)
+        o = attention(q[:, :, None], k[:, :, None], v[:, :, None], "xla")[:, :, 0]  # head_dim = C
+        o = Dense(c, axes=("conv_in", "conv_out"), use_bias=True, dtype=self.dtype, name="proj")(o)
+        return x + o.reshape(b, f, h, w, c).astype(x.dtype)
+
+
+class Resample(nn.Module):
+    """downsample2d/3d (zero-pad right/bottom, 3x3 stride-2 conv; 3d adds a stride-2 temporal conv that
+    frame 0 bypasses) and upsample2d/3d (3d: temporal conv C -> 2C, frames 1.. only, whose halves become
+    two output frames; then nearest x2 and 3x3 conv C -> C/2)."""
+
+    mode: str
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        b, f, h, w, c = x.shape
+        dt = self.dtype
+        if self.mode == "upsample3d" and f > 1:
+            y = CausalConv3d(2 * c, (3, 1, 1), dtype=dt, name="time_conv")(x[:, 1:])
+            y = y.reshape(b, f - 1, h, w, 2, c).transpose(0, 1, 4, 2, 3, 5).reshape(b, 2 * (f - 1), h, w, c)
+            x = jnp.concatenate([x[:, :1].astype(y.dtype), y], axis=1)
+        elif self.mode == "upsample3d" and self.is_initializing():
+            CausalConv3d(2 * c, (3, 1, 1), dtype=dt, name="time_conv")(jnp.zeros((b, 1, h, w, c), x.dtype))
+        if self.mode.startswith("upsample"):
+            x = jnp.repeat(jnp.repeat(x, 2, axis=2), 2, axis=3)  # nearest(-exact) x2
+            return CausalConv3d(c // 2, (1, 3, 3), dtype=dt, name="conv")(x)
+        if self.mode not in ("downsample2d", "downsample3d"):
+            raise ValueError(f"unknown resample mode {self.mode!r}")
+        x = jnp.pad(x, ((0, 0), (0, 0), (0, 1), (0, 1), (0, 0)))
+        x = CausalConv3d(c, (1, 3, 3), (1, 2, 2), causal_pad=False, dtype=dt, name="conv")(x)
+        if self.mode == "downsample3d":
+            tc = CausalConv3d(c, (3, 1, 1), (2, 1, 1), causal_pad=False, dtype=dt, name="time_conv")
+            if f >= 3:
+                x = jnp.concatenate([x[:, :1], tc(x).astype(x.dtype)], axis=1)
+            elif self.is_initializing():
+                tc(jnp.zeros((b, 3) + x.shape[2:], x.dtype))
+        return x
+
+
+def _mid(x, dtype, name):
+    x = ResidualBlock(x.shape[-1], dtype, name=f"{name}_res_0")(x)
+    x = AttentionBlock(dtype, name=f"{name}_attn")(x)
+    return ResidualBlock(x.shape[-1], dtype, name=f"{name}_res_1")(x)
+
+
+class Encoder(nn.Module):
+    cfg: VAEConfig
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        cfg, dt = self.cfg, self.dtype
+        dims = [cfg.base_dim * u for u in (1, *cfg.dim_mult)]
+        x = CausalConv3d(dims[0], dtype=dt, name="conv_in")(x)
+        k = 0
+        for i, out_dim in enumerate(dims[1:]):
+            for _ in range(cfg.num_res_blocks):
+                x = ResidualBlock(out_dim, dt, name=f"down_{k}")(x)
+                k += 1
+            if i != len(cfg.dim_mult) - 1:
+                mode = "downsample3d" if cfg.temporal_downsample[i] else "downsample2d"
+                x = Resample(mode, dt, name=f"down_{k}")(x)
+                k += 1
+        x = _mid(x, dt, "mid")
+        x = nn.silu(ChannelRMSNorm(dt, name="norm_out")(x))
+        return CausalConv3d(2 * cfg.z_dim, dtype=dt, name="conv_out")(x)
+
+
+class Decoder(nn.Module):
+    cfg: VAEConfig
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, z: jax.Array) -> jax.Array:
+        cfg, dt = self.cfg, self.dtype
+        mult = cfg.dim_mult
+        dims = [cfg.base_dim * u for u in (mult[-1], *mult[::-1])]
+        up_t = tuple(cfg.temporal_downsample[::-1])
+        x = CausalConv3d(dims[0], dtype=dt, name="conv_in")(z)
+        x = _mid(x, dt, "mid")
+        k = 0
+        for i, out_dim in enumerate(dims[1:]):
+            for _ in range(cfg.num_res_blocks + 1):
+                x = ResidualBlock(out_dim, dt, name=f"up_{k}")(x)
+                k += 1
+            if i != len(mult) - 1:
+                x = Resample("upsample3d" if up_t[i] else "upsample2d", dt, name=f"up_{k}")(x)
+                k += 1
+        x = nn.silu(ChannelRMSNorm(dt, name="norm_out")(x))
+        return CausalConv3d(3, dtype=dt, name="conv_out")(x)
+
+
+class WanVAE(nn.Module):
+    """Wan2.1 VAE. ``init`` via ``method=WanVAE.init_all`` (creates encoder and decoder params)."""
+
+    cfg: VAEConfig
+    dtype: Any = jnp.float32
+
+    def setup(self):
+        cfg = self.cfg
+        if len(cfg.latents_mean) != cfg.z_dim or len(cfg.latents_std) != cfg.z_dim:
+            raise ValueError(f"VAEConfig latents_mean/latents_std need z_dim={cfg.z_dim} entries, got "
+                             f"{len(cfg.latents_mean)}/{len(cfg.latents_std)}")
+        self.encoder = Encoder(cfg, self.dtype)
+        self.quant_conv = CausalConv3d(2 * cfg.z_dim, (1, 1, 1), dtype=self.dtype)
+        self.post_quant_conv = CausalConv3d(cfg.z_dim, (1, 1, 1), dtype=self.dtype)
+        self.decoder = Decoder(cfg, self.dtype)
+
+    @property
+    def spatial_factor(self) -> int:
+        return 2 ** (len(self.cfg.dim_mult) - 1)
+
+    @property
+    def temporal_factor(self) -> int:
+        return 2 ** sum(bool(t) for t in self.cfg.temporal_downsample)
+
+    def _stats(self):
+        mean = jnp.asarray(self.cfg.latents_mean, jnp.float32)
+        std = jnp.asarray(self.cfg.latents_std, jnp.float32)
+        return mean, std
+
+    def encode(self, video: jax.Array) -> jax.Array:
+        """video (B, F, H, W, 3) in [-1, 1], F = 1 + 4k -> normalised latent mean (B, 1+k, H/8, W/8, z) fp32."""
+        if video.ndim != 5 or video.shape[-1] != 3:
+            raise ValueError(f"WanVAE.encode expects video (B, F, H, W, 3), got {video.shape}")
+        _, f, h, w, _ = video.shape
+        s, tf = self.spatial_factor, self.temporal_factor
+        if (f - 1) % tf or h % s or w % s:
+            raise ValueError(f"WanVAE.encode: frames F={f} must be 1 + {tf}k and H, W = {h}, {w} divisible by {s}")
+        moments = self.quant_conv(self.encoder(video))
+        mu = moments[..., : self.cfg.z_dim].astype(jnp.float32)
+        mean, std = self._stats()
+        return (mu - mean) / std
+
+    def decode(self, latents: jax.Array) -> jax.Array:
+        """normalised latents (B, T, h, w, z) -> video (B, 1 + 4(T-1), 8h, 8w, 3) fp32 clamped to [-1, 1]."""
+        if latents.ndim != 5 or latents.shape[-1] != self.cfg.z_dim:
+            raise ValueError(f"WanVAE.decode expects latents (B, T, h, w, {self.cfg.z_dim}), got {latents.shape}")
+        mean, std = self._stats()
+        z = latents.astype(jnp.float32) * std + mean
+        x = self.decoder(self.post_quant_conv(z))
+        return jnp.clip(x.astype(jnp.float32), -1.0, 1.0)
+
+    def init_all(self, video: jax.Array) -> jax.Array:
+        """Touch encoder and decoder (for ``init``); returns the reconstruction."""
+        return self.decode(self.encode(video))
