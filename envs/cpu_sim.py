@@ -114,10 +114,11 @@ class CpuSim:
 
 
 def rollout_cpu(env: Env, policy_fn, params, rng, n_envs: int, n_steps: int | None = None, exec_steps: int = 8,
-                record=None):
-    """Closed loop on C MuJoCo with the same semantics as envs.rollout.rollout (no rendering).
+                record=None, progress=None):
+    """Closed loop on C MuJoCo with the same semantics as envs.rollout.rollout (no policy images).
 
-    ``record(state)`` is called after every control step when given (e.g. to collect frames)."""
+    ``record(sim, state)`` is called after every control step when given (e.g. to render video frames);
+    ``progress`` wraps the step range (a tqdm-like callable)."""
     n_steps = n_steps or env.episode_steps
     sim = CpuSim(env, n_envs)
     k_reset, k_pol = jax.random.split(rng)
@@ -125,13 +126,14 @@ def rollout_cpu(env: Env, policy_fn, params, rng, n_envs: int, n_steps: int | No
     obs_fn = jax.jit(jax.vmap(env.observe))
     pol = jax.jit(jax.vmap(policy_fn, in_axes=(None, 0, 0)))
     chunk = None
-    for t in range(n_steps):
+    steps = range(n_steps) if progress is None else progress(range(n_steps))
+    for t in steps:
         if t % exec_steps == 0:
             k_pol, sub = jax.random.split(k_pol)
             chunk = pol(params, obs_fn(state), jax.random.split(sub, n_envs))
         state = sim.step(state, chunk[:, t % exec_steps])
         if record is not None:
-            record(state)
+            record(sim, state)
         if bool(jnp.all(state.done)):
             break
     return state

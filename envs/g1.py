@@ -10,8 +10,8 @@ Source: the Menagerie ``unitree_g1/g1.xml`` shipped by the PyPI package
   wrist roll on 5020, wrist pitch/yaw on 4010. Position actuators (kp, kv), force limits = motor effort.
 * collisions (MJX-JAX friendly, primitives only): one box per foot, one capsule per shin, one capsule per
   forearm, palm + two finger boxes per gripper. The Menagerie mesh colliders are removed. Robot geoms
-  never collide with each other (contype 2 / conaffinity 1); the world and task objects use contype 1 /
-  conaffinity 1 (see ``WORLD_CONTYPE``), so a task adds objects without writing contact pairs.
+  never collide with each other; collision bits (``ROBOT_CONTYPE`` ...) keep impossible pairs out of
+  MJX's broadphase, so a task adds objects without writing contact pairs.
 * grippers: a parallel-jaw gripper (two slide fingers, one position actuator each, ALOHA-2-like 0..45 mm
   per finger) on each wrist yaw link, replacing the rubber hands. Gripper command 1 = open, 0 = closed.
 * camera ``head_cam`` on the torso link at head height approximating a RealSense D435i colour stream:
@@ -101,8 +101,19 @@ GRIPPER_MAX = 0.045  # per-finger opening (m)
 GRIPPER_KP = 300.0
 GRIPPER_KV = 10.0
 
-ROBOT_CONTYPE, ROBOT_CONAFFINITY = 2, 1
+# Collision bits (a pair collides if (A.contype & B.conaffinity) | (B.contype & A.conaffinity)). Keeping
+# pairs that can never touch out of the broadphase matters for MJX-JAX: every candidate pair is computed
+# for every env at every substep (box-box is the expensive one).
+#   robot colliders   2 / 9   never self-collide; touch the world, objects and surfaces
+#   world / props     1 / 1   floor and generic props (envs/tasks/props.py): touch everything
+#   objects           5 / 17  movable task objects (ball, bottle): world, robot, containers, surfaces
+#   containers       16 / 4   goal nets, baskets: only objects
+#   surfaces          8 / 4   table tops: robot and objects, never the floor
+ROBOT_CONTYPE, ROBOT_CONAFFINITY = 2, 9
 WORLD_CONTYPE, WORLD_CONAFFINITY = 1, 1  # = envs/tasks/props.py PROP_CONTYPE/PROP_CONAFFINITY
+OBJECT_CONTYPE, OBJECT_CONAFFINITY = 5, 17
+CONTAINER_CONTYPE, CONTAINER_CONAFFINITY = 16, 4
+SURFACE_CONTYPE, SURFACE_CONAFFINITY = 8, 4
 
 CAMERA_NAME = "head_cam"
 CAMERA_FOVY = 42.5

@@ -148,9 +148,30 @@ class Renderer:
         depth = jnp.where(hit, best_t, FAR).reshape(self.height, self.width)
         return rgb, depth
 
-    def render_batch(self, data):
-        """Batched data (leading env axis) -> (B, H, W, 3) uint8, (B, H, W) depth."""
-        return jax.vmap(self.render)(data)
+    def render_batch(self, data, batch: int = 512):
+        """Batched data (leading env axis) -> (B, H, W, 3) uint8, (B, H, W) depth.
+
+        Renders ``batch`` envs at a time (``lax.map`` over groups): the per-ray x per-geom intermediates
+        of all envs at once would not fit in GPU memory at thousands of envs."""
+        view = View(data.cam_xpos, data.cam_xmat, data.geom_xpos, data.geom_xmat)
+        n = view.cam_xpos.shape[0]
+        b = min(batch, n)
+        while n % b:
+            b -= 1
+        grouped = jax.tree_util.tree_map(lambda x: x.reshape((n // b, b) + x.shape[1:]), view)
+        rgb, depth = jax.lax.map(jax.vmap(self.render), grouped)
+        return rgb.reshape((n,) + rgb.shape[2:]), depth.reshape((n,) + depth.shape[2:])
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass
+class View:
+    """The arrays the renderer reads (from mjx.Data, mujoco.MjData or a stacked batch of them)."""
+
+    cam_xpos: jax.Array
+    cam_xmat: jax.Array
+    geom_xpos: jax.Array
+    geom_xmat: jax.Array
 
 
 # ------------------------------------------------------------------------ ray / primitive hits

@@ -43,7 +43,9 @@ def _check_chunk(chunk, n, exec_steps, latency_steps):
 def make_rollout(policy_fn, task, n_envs: int, n_steps: int | None = None, exec_steps: int = 8, *,
                  env: Env | None = None, renderer=None, micro_batch: int | None = None, latency_steps: int = 0,
                  n_video: int = 0):
-    """Build the jitted ``run(params, rng) -> dict`` (compile once, call many times)."""
+    """Build the jitted ``run(params, rng, poison=None) -> dict`` (compile once, call many times).
+
+    ``poison`` (n_envs,) bool marks envs that start with NaN velocities (fault-injection tests)."""
     env = env or Env(resolve_task(task))
     n_steps = int(n_steps or env.episode_steps)
     if n_envs <= 0 or n_steps <= 0 or exec_steps <= 0 or latency_steps < 0:
@@ -72,9 +74,12 @@ def make_rollout(policy_fn, task, n_envs: int, n_steps: int | None = None, exec_
         out = jax.lax.map(lambda ok: pol(params, ok[0], ok[1]), xs)
         return out.reshape((n_envs,) + out.shape[2:])
 
-    def run(params, rng):
+    def run(params, rng, poison=None):
         k_reset, k_pol = jax.random.split(rng)
         states = jax.vmap(env.reset)(jax.random.split(k_reset, n_envs))
+        if poison is not None:  # fault injection: these envs start with NaN velocities
+            bad = jnp.asarray(poison, bool)[:, None]
+            states.data = states.data.replace(qvel=jnp.where(bad, jnp.nan, states.data.qvel))
         obs0 = observe(states)
         first = query(params, obs0, jax.random.fold_in(k_pol, 0))
         _check_chunk(first, n_envs, exec_steps, latency_steps)

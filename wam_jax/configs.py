@@ -220,7 +220,7 @@ class MeshConfig:
 class EvalConfig:
     tasks: tuple[str, ...] = ()  # empty = every registered task
     n_envs: int = 4
-    n_steps: int = 200  # control steps (50 Hz)
+    n_steps: int = 200  # control steps (50 Hz); 0 = each task's own episode length
     exec_steps: int = 8  # control steps executed per policy query (of the H-step chunk)
     latency_steps: int = 0  # control steps the robot keeps executing the old chunk while inferring
     policy_micro_batch: int = 64
@@ -287,7 +287,7 @@ def tiny() -> Config:
             stage2=StageConfig(steps=20, warmup_steps=2, repeated_diffusion_steps=2),
             stage3=StageConfig(steps=30, warmup_steps=2, repeated_diffusion_steps=2),
         ),
-        eval=EvalConfig(n_envs=4, n_steps=150, render_size=64, policy_micro_batch=4),
+        eval=EvalConfig(n_envs=8, n_steps=0, render_size=64, policy_micro_batch=8, root_assist=1.0),
     )
 
 

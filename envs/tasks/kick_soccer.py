@@ -35,14 +35,14 @@ class KickSoccer(Task):
     def build_scene(self, spec) -> None:
         import mujoco
 
-        from envs.g1 import WORLD_CONAFFINITY, WORLD_CONTYPE
+        from envs.g1 import CONTAINER_CONAFFINITY, CONTAINER_CONTYPE, OBJECT_CONAFFINITY, OBJECT_CONTYPE
 
         G = mujoco.mjtGeom
         ball = spec.worldbody.add_body(name="ball", pos=[0.5, -0.1, BALL_R])
         ball.add_freejoint(name="ball_free")
         g = ball.add_geom(name="ball_geom", type=G.mjGEOM_SPHERE, size=[BALL_R, 0, 0], mass=0.3,
                           rgba=[0.95, 0.95, 0.95, 1], friction=[0.6, 0.005, 0.0001], condim=3)
-        g.contype, g.conaffinity = WORLD_CONTYPE, WORLD_CONAFFINITY
+        g.contype, g.conaffinity = OBJECT_CONTYPE, OBJECT_CONAFFINITY
         # a dark patch so the ball reads as a soccer ball in the camera (render-only)
         p = ball.add_geom(name="ball_patch", type=G.mjGEOM_SPHERE, size=[BALL_R * 0.45, 0, 0],
                           pos=[0, 0, BALL_R * 0.62], rgba=[0.1, 0.1, 0.1, 1], mass=0)
@@ -61,7 +61,7 @@ class KickSoccer(Task):
         for n, (pos, size) in parts.items():
             rgba = [0.95, 0.95, 0.95, 1] if n in ("post_l", "post_r", "bar") else [0.85, 0.3, 0.3, 1]
             gg = goal.add_geom(name=f"goal_{n}", type=G.mjGEOM_BOX, size=size, pos=pos, rgba=rgba)
-            gg.contype, gg.conaffinity = WORLD_CONTYPE, WORLD_CONAFFINITY
+            gg.contype, gg.conaffinity = CONTAINER_CONTYPE, CONTAINER_CONAFFINITY
 
     def setup(self, model) -> None:
         self.ball_body = body_id(model, "ball")

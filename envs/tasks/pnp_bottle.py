@@ -13,6 +13,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from envs import g1
 from envs.tasks import props
 from envs.tasks.base import Task, body_id, free_qpos_adr, mocap_id, register_task
 
@@ -40,6 +41,17 @@ class PnPBottle(Task):
         props.free_object(spec, "bottle", props.CAPSULE, (BOTTLE_R, BOTTLE_HALF),
                           (0.31, -0.1, TABLE_H + BOTTLE_HALF + BOTTLE_R), (0.2, 0.7, 0.3, 1.0), mass=0.15,
                           friction=(1.5, 0.02, 0.002))
+        # collision classes (envs/g1.py): the table top is a surface, its legs are decoration, the basket
+        # a container, the bottle an object; keeps box-box pairs that never touch out of MJX's broadphase
+        for g in spec.geoms:
+            if g.name == "table_top":
+                g.contype, g.conaffinity = g1.SURFACE_CONTYPE, g1.SURFACE_CONAFFINITY
+            elif g.name.startswith("table_leg"):
+                g.contype = g.conaffinity = 0
+            elif g.name.startswith("basket_"):
+                g.contype, g.conaffinity = g1.CONTAINER_CONTYPE, g1.CONTAINER_CONAFFINITY
+            elif g.name == "bottle":
+                g.contype, g.conaffinity = g1.OBJECT_CONTYPE, g1.OBJECT_CONAFFINITY
 
     def setup(self, model) -> None:
         self.bottle_body = body_id(model, "bottle")

@@ -1,0 +1,175 @@
+"""Closed-loop evaluation over tasks x N parallel envs: results.json, results.md, bar chart, videos.
+
+Backends: ``mjx`` (envs/rollout.py: jitted vmap + scan, rendering at policy queries) and ``cpu``
+(envs/cpu_sim.py: the same env functions on C MuJoCo, for CPU-only machines where MJX compile of the
+G1 scene costs minutes); ``auto`` picks mjx when JAX sees an accelerator. Every result records the
+root-assist strength used (0 = fully physical).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import json
+import math
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from envs import controller as ctl
+from envs import tokenizer as tok
+from envs.env import Env
+from envs.experts import common
+from envs.tasks.base import get_task, list_tasks
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score 95% interval for k successes out of n."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    den = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / den
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
+def expert_policy(task_name: str):
+    """envs/experts/<task>.py ``policy``; raises naming the file when the task has no expert."""
+    try:
+        mod = importlib.import_module(f"envs.experts.{task_name}")
+    except ModuleNotFoundError as e:
+        raise KeyError(f"task {task_name!r} has no scripted expert (expected envs/experts/{task_name}.py "
+                       f"with a `policy(params, obs, rng)` function)") from e
+    return mod.policy
+
+
+def tasks_with_experts() -> list[str]:
+    return [t for t in list_tasks() if importlib.util.find_spec(f"envs.experts.{t}") is not None]
+
+
+def resolve_policy(kind: str, task_name: str):
+    if kind == "expert":
+        return expert_policy(task_name)
+    if kind == "random":
+        return common.random_token_policy
+    raise ValueError(f"unknown --run.policy {kind!r}; choose 'expert' or 'random'")
+
+
+def _write_video(path: Path, frames: np.ndarray, fps: int) -> None:
+    import av
+
+    with av.open(str(path), "w") as c:
+        s = c.add_stream("libx264", rate=fps)
+        s.width, s.height = frames.shape[2], frames.shape[1]
+        s.pix_fmt = "yuv420p"
+        for f in frames:
+            for p in s.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(f), format="rgb24")):
+                c.mux(p)
+        for p in s.encode():
+            c.mux(p)
+
+
+@dataclasses.dataclass
+class TaskResult:
+    task: str
+    prompt: str
+    n: int
+    successes: int
+    success_rate: float
+    ci95: tuple[float, float]
+    mean_time_to_success_s: float | None
+    falls: int
+    nan_envs: int
+    seconds: float
+
+
+def evaluate_task(task_name: str, policy_kind: str, *, n_envs: int, n_steps: int, exec_steps: int, seed: int,
+                  root_assist: float, backend: str, render_size: int, micro_batch: int, latency_steps: int,
+                  num_videos: int, out_dir: Path, progress=None) -> TaskResult:
+    task = get_task(task_name)
+    params = tok.load()
+    controller = ctl.TokenController(params, ctl.ControllerConfig(assist=root_assist))
+    env = Env(task, controller)
+    steps = n_steps or env.episode_steps
+    policy = resolve_policy(policy_kind, task_name)
+    t0 = time.time()
+    rng = jax.random.PRNGKey(seed)
+    video = None
+    if backend == "mjx":
+        from envs.render import Renderer
+        from envs.rollout import make_rollout
+
+        renderer = Renderer.create(env.sim.model, render_size, render_size)
+        run = make_rollout(policy, task, n_envs, steps, exec_steps, env=env, renderer=renderer,
+                           micro_batch=micro_batch, latency_steps=latency_steps, n_video=num_videos)
+        out = jax.device_get(run(params, rng))
+        succ, st, fell, nan = out["success"], out["success_t"], out["fell"], out["nan"]
+        if num_videos:
+            video = np.asarray(out["frames"])[:, 0]  # first env, one frame per policy query
+            fps = max(1, round(50 / exec_steps))
+    elif backend == "cpu":
+        from envs.cpu_sim import rollout_cpu
+        from envs.render import Renderer, View
+
+        frames = []
+        renderer = Renderer.create(env.sim.model, render_size, render_size) if num_videos else None
+        render = jax.jit(renderer.render) if renderer else None
+
+        def record(sim, state):
+            if renderer is not None and int(state.t[0]) % 2 == 0:
+                d = sim.datas[0]
+                view = View(d.cam_xpos, d.cam_xmat, d.geom_xpos, d.geom_xmat)
+                frames.append(np.asarray(render(view)[0]))
+
+        if latency_steps:
+            raise ValueError("latency_steps is only modelled by the mjx backend; use --run.backend mjx")
+        state = rollout_cpu(env, policy, params, rng, n_envs, steps, exec_steps, record=record, progress=progress)
+        succ, st, fell, nan = (np.asarray(x) for x in (state.success, state.success_t, state.fell, state.nan))
+        if frames:
+            video, fps = np.stack(frames), 25
+    else:
+        raise ValueError(f"unknown backend {backend!r}; choose auto, mjx or cpu")
+    if video is not None:
+        _write_video(out_dir / f"{task_name}.mp4", video, fps)
+    k = int(np.sum(succ))
+    tts = st[st >= 0]
+    return TaskResult(task=task_name, prompt=task.prompt, n=n_envs, successes=k, success_rate=k / n_envs,
+                      ci95=wilson(k, n_envs), mean_time_to_success_s=float(np.mean(tts) * 0.02) if len(tts) else None,
+                      falls=int(np.sum(fell)), nan_envs=int(np.sum(nan)), seconds=time.time() - t0)
+
+
+def write_reports(results: list[TaskResult], meta: dict, out_dir: Path) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "results.json").write_text(json.dumps({"meta": meta, "tasks": [dataclasses.asdict(r) for r in results]},
+                                                     indent=2))
+    lines = [f"# MJX evaluation: policy `{meta['policy']}`, backend `{meta['backend']}`, root assist "
+             f"{meta['root_assist']} (0 = fully physical)", "",
+             "| task | prompt | success | 95% CI (Wilson) | n | mean time to success (s) | falls | NaN |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in results:
+        tts = "-" if r.mean_time_to_success_s is None else f"{r.mean_time_to_success_s:.2f}"
+        lines.append(f"| {r.task} | {r.prompt} | {r.success_rate:.2f} ({r.successes}/{r.n}) | "
+                     f"[{r.ci95[0]:.2f}, {r.ci95[1]:.2f}] | {r.n} | {tts} | {r.falls} | {r.nan_envs} |")
+    lines += ["", f"renderer: {meta['renderer']}", f"exec_steps {meta['exec_steps']}, latency_steps "
+              f"{meta['latency_steps']}, seed {meta['seed']}"]
+    (out_dir / "results.md").write_text("\n".join(lines) + "\n")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(max(4, 1.2 * len(results) + 2), 3.2))
+    x = np.arange(len(results))
+    rates = [r.success_rate for r in results]
+    err = np.array([[r.success_rate - r.ci95[0] for r in results], [r.ci95[1] - r.success_rate for r in results]])
+    ax.bar(x, rates, yerr=err, capsize=4, color="#4a7bd0")
+    ax.set_xticks(x, [r.task for r in results], rotation=20, ha="right")
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success rate (95% CI)")
+    ax.set_title(f"{meta['policy']} policy, root assist {meta['root_assist']}")
+    fig.tight_layout()
+    fig.savefig(out_dir / "success.png", dpi=120)
+    plt.close(fig)

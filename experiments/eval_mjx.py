@@ -1,0 +1,90 @@
+"""Closed-loop evaluation of a policy in the MJX G1 simulator (`make eval-mjx`).
+
+    python -m experiments.eval_mjx                                   # expert, every task with an expert
+    python -m experiments.eval_mjx --run.policy random --eval.n-envs 64 --eval.tasks kick_soccer
+    python -m experiments.eval_mjx --run.backend mjx --eval.n-envs 1024    # on a GPU
+
+Writes <eval.out_dir>/results.json, results.md (Wilson 95% intervals), success.png and <task>.mp4.
+The root-assist strength (``--eval.root-assist``, 0 = fully physical) is reported with every result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import jax
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalArgs:
+    policy: str = "expert"  # expert | random
+    backend: str = "auto"  # auto (mjx on an accelerator, else cpu) | mjx | cpu (C MuJoCo, same env functions)
+
+
+def _parse(argv):
+    """--config NAME + Config overrides + --run.* (cli.parse_with_extra's layout, with a module-level
+    dataclass so tyro can resolve the annotations)."""
+    import sys
+
+    import tyro
+
+    from wam_jax import cli, configs
+
+    @dataclasses.dataclass(frozen=True)
+    class Args:
+        cfg: configs.Config
+        run: EvalArgs
+
+    from typing import Annotated
+
+    Args.__annotations__ = {"cfg": Annotated[configs.Config, tyro.conf.arg(name="")], "run": EvalArgs}
+    argv = sys.argv[1:] if argv is None else list(argv)
+    name, rest = cli.split_preset(argv, "tiny")
+    default = Args(cfg=configs.get_config(name), run=EvalArgs())
+    parsed = tyro.cli(Args, default=default, args=rest,
+                      description="Evaluate a policy over tasks x N parallel G1 envs (--config NAME picks a preset).")
+    print(f"# resolved config (preset {name!r})")
+    print(configs.to_json(parsed.cfg), flush=True)
+    return parsed.cfg, parsed.run
+
+
+def main(argv=None) -> list:
+    from envs import evaluate
+    from envs.render import warp_status
+    from wam_jax.log import progress
+
+    cfg, run = _parse(argv)
+    ev = cfg.eval
+    backend = run.backend
+    if backend == "auto":
+        backend = "mjx" if jax.default_backend() != "cpu" else "cpu"
+    if run.policy == "expert":
+        tasks = list(ev.tasks) or evaluate.tasks_with_experts()
+    else:
+        from envs.tasks.base import list_tasks
+
+        tasks = list(ev.tasks) or list_tasks()
+    out = Path(ev.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    renderer = warp_status()
+    print(f"backend {backend}; MJX-Warp renderer: {renderer}; root assist {ev.root_assist}", flush=True)
+    results = []
+    for name in progress(tasks, desc="tasks"):
+        r = evaluate.evaluate_task(name, run.policy, n_envs=ev.n_envs, n_steps=ev.n_steps, exec_steps=ev.exec_steps,
+                                   seed=ev.seed, root_assist=ev.root_assist, backend=backend,
+                                   render_size=ev.render_size, micro_batch=ev.policy_micro_batch,
+                                   latency_steps=ev.latency_steps, num_videos=ev.num_videos, out_dir=out,
+                                   progress=lambda it, n=name: progress(it, desc=n, leave=False))
+        print(f"{r.task}: {r.successes}/{r.n} = {r.success_rate:.2f} CI95 [{r.ci95[0]:.2f}, {r.ci95[1]:.2f}] "
+              f"falls {r.falls} nan {r.nan_envs} ({r.seconds:.0f} s)", flush=True)
+        results.append(r)
+    meta = {"policy": run.policy, "backend": backend, "root_assist": ev.root_assist, "renderer": renderer,
+            "exec_steps": ev.exec_steps, "latency_steps": ev.latency_steps, "seed": ev.seed, "config": cfg.name}
+    evaluate.write_reports(results, meta, out)
+    print(f"wrote {out}/results.json, results.md, success.png", flush=True)
+    return results
+
+
+if __name__ == "__main__":
+    main()
