@@ -1,0 +1,26 @@
+"""Scripted Toss Garbage expert: step to the stool, squat and pick the garbage with the right gripper,
+turn / walk to the trash can and drop it in from above the rim.
+
+Memoryless closed loop on the privileged garbage / can positions and the measured right grasp site and
+gripper opening; every reference frame goes through the tokenizer encoder (envs/experts/wholebody.py).
+"""
+
+from __future__ import annotations
+
+from envs.experts import common
+from envs.experts import wholebody as wb
+
+SIDE = "right"
+HAND = (0.40, -0.15)  # object in the heading frame when grasping / dropping with the right hand
+
+
+def policy(params, obs, rng, horizon: int = common.HORIZON):
+    del rng
+    pr = obs["privileged"]
+    g, can = pr["garbage_pos"], pr["can_pos"]
+    held = wb.holding(obs, SIDE, g)
+    pick, _ = wb.grasp(obs, SIDE, g, wb.spot_for(g[:2], 0.0, HAND), 0.0)
+    yaw_c = wb.facing(obs, can[:2], 0.35)
+    drop = can.at[2].set(pr["can_rim"] + 0.16)
+    place = wb.carry(obs, SIDE, drop, wb.spot_for(can[:2], yaw_c, HAND), yaw_c, release_xy=0.07, release_z=0.1)
+    return wb.chunk(params, obs, wb.select(held, place, pick), horizon)
