@@ -110,6 +110,11 @@ class DoLaundry(Task):
     def success(self, sim, data, info):
         return self._in_drum(data)
 
+    def staged_success(self, sim, qpos, mocap_pos, info):
+        """A goal configuration (for tests): clothes lying in the drum. Returns qpos."""
+        w = mocap_pos[self.washer_mocap]
+        return props.place_free(qpos, self.cloth_qpos, w[0], w[1], HOLE_Z - HOLE_HALF + CLOTH_HALF[2] + 0.002)
+
     def privileged(self, sim, data, info) -> dict:
         washer = jnp.asarray(data.mocap_pos[self.washer_mocap])
         return {

@@ -72,6 +72,11 @@ class LiftBasket(Task):
     def success(self, sim, data, info):
         return self._on_table(data)
 
+    def staged_success(self, sim, qpos, mocap_pos, info):
+        """A goal configuration (for tests): basket standing on the table top. Returns qpos."""
+        t = mocap_pos[self.table_mocap]
+        return props.place_free(qpos, self.basket_qpos, t[0], t[1], TABLE_H + 0.002)
+
     def privileged(self, sim, data, info) -> dict:
         hx, hz = BASKET_IN[0], BASKET_IN[2]
         return {

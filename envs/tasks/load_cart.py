@@ -99,6 +99,13 @@ class LoadCart(Task):
     def success(self, sim, data, info):
         return (self.pushed(data, info) > PUSH_MIN) & self._in_cart(data)
 
+    def staged_success(self, sim, qpos, mocap_pos, info):
+        """A goal configuration (for tests): cart pushed 0.45 m, clothes in its bin. Returns qpos."""
+        x = info["cart_start"] + 0.45
+        qpos = qpos.at[self.cartx_qpos].set(x - self.cart_x0)
+        y = qpos[self.carty_qpos]
+        return props.place_free(qpos, self.cloth_qpos, x, y, BIN_Z + 0.012 + CLOTH_HALF[2] + 0.002)
+
     def privileged(self, sim, data, info) -> dict:
         return {
             **props.robot_sites(sim, data),

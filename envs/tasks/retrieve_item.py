@@ -96,6 +96,12 @@ class RetrieveItem(Task):
         closed = jnp.asarray(data.qpos[self.drawer_qpos]) < CLOSED
         return self._bag_on_table(data) & closed
 
+    def staged_success(self, sim, qpos, mocap_pos, info):
+        """A goal configuration (for tests): bag on the table, drawer shut. Returns qpos."""
+        t = mocap_pos[self.table_mocap]
+        qpos = props.place_free(qpos, self.bag_qpos, t[0], t[1], TABLE_H + BAG_HALF[2] + 0.002)
+        return qpos.at[self.drawer_qpos].set(0.0)
+
     def privileged(self, sim, data, info) -> dict:
         return {
             **props.robot_sites(sim, data),

@@ -90,6 +90,12 @@ class StockShelves(Task):
     def success(self, sim, data, info):
         return self.drink_ok(data) & self.veg_ok(data)
 
+    def staged_success(self, sim, qpos, mocap_pos, info):
+        """A goal configuration (for tests): drink on the upper board, vegetable on the lower. Returns qpos."""
+        s = mocap_pos[self.shelf_mocap]
+        qpos = props.place_free(qpos, self.drink_qpos, s[0], s[1] + 0.1, UPPER_H + DRINK_HALF + DRINK_R + 0.002)
+        return props.place_free(qpos, self.veg_qpos, s[0], s[1] - 0.1, LOWER_H + VEG_HALF[2] + 0.002)
+
     def privileged(self, sim, data, info) -> dict:
         return {
             **props.robot_sites(sim, data),

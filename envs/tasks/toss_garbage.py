@@ -66,6 +66,11 @@ class TossGarbage(Task):
     def success(self, sim, data, info):
         return self._in_can(data)
 
+    def staged_success(self, sim, qpos, mocap_pos, info):
+        """A goal configuration (for tests): garbage on the can's floor. Returns qpos."""
+        c = mocap_pos[self.can_mocap]
+        return props.place_free(qpos, self.garbage_qpos, c[0], c[1], 0.012 + GARBAGE_HALF[2] + 0.002)
+
     def privileged(self, sim, data, info) -> dict:
         return {
             **props.robot_sites(sim, data),

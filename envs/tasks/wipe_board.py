@@ -96,6 +96,10 @@ class WipeBoard(Task):
     def success(self, sim, data, info):
         return self.coverage(data) >= COVERAGE
 
+    def staged_success(self, sim, qpos, mocap_pos, info):
+        """A goal configuration (for tests): every ink patch pushed flush. Returns qpos."""
+        return qpos.at[self.ink_qpos].set(PROUD)
+
     def privileged(self, sim, data, info) -> dict:
         board = jnp.asarray(data.mocap_pos[self.board_mocap])
         cells = jnp.asarray(self.cells)
