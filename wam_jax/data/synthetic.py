@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wam_jax.data.lerobot import LeRobotWriter
+from wam_jax.data.lerobot_writer import LeRobotWriter
 
 G1_PROMPTS = ("walk forward", "turn left", "turn right", "squat down")
 ARM_PROMPTS = ("pan the camera left", "pan the camera right", "tilt the camera up")
