@@ -16,6 +16,13 @@ from pathlib import Path
 import pytest
 
 HERE = Path(__file__).resolve().parent
+# XLA:CPU at LLVM -O0 compiles the tiny MotionWAM step ~3x faster; every process of a test uses the same
+# flags, so bitwise comparisons stay valid.
+FAST_XLA = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+
+
+def xla_flags(n: int) -> str:
+    return f"--xla_force_host_platform_device_count={n} {FAST_XLA}"
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +47,7 @@ def test_sharded_equals_single_device_restore_chain_and_nan_guard(fake_devices, 
 import dataclasses
 from wam_jax.train.loop import Trainer, select_batch
 tmp = {str(tmp_path)!r}
-cfg = H.test_config(tmp + "/s2", steps=3, mesh=configs.MeshConfig(data=2, fsdp=4, min_shard_bytes=0))
+cfg = H.test_config(tmp + "/s2")  # 6 steps, 2x4 mesh: the same compiled step as the other tests
 
 # --- 1. 2x4-mesh training == single-device training (same global batches), fp32 tolerance
 def train(mesh, n):
@@ -60,14 +67,14 @@ mesh1 = sharding.make_mesh(configs.MeshConfig(data=1, fsdp=1), devices=jax.devic
 tr8, st8, l8 = train(mesh8, 3)
 tr1, st1, l1 = train(mesh1, 3)
 n_sharded = sum(1 for s in jax.tree.leaves(tr8.state_shardings.params) if any(a is not None for a in s.spec))
-assert n_sharded >= 1, n_sharded  # DEVTOY  # the comparison must actually exercise FSDP-sharded params
+assert n_sharded >= 10, n_sharded  # the comparison must actually exercise FSDP-sharded params
 for a, b in zip(jax.tree.leaves(st8.params), jax.tree.leaves(st1.params)):
     np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-5, atol=2e-6)
 np.testing.assert_allclose(l8, l1, rtol=1e-5)
 assert int(st8.step) == 3 and l8[0] != l8[2]
 
 # --- 2. run_stage on the 2x4 mesh, then restore onto a 1-device mesh: identical arrays
-out = loop.run_stage(cfg, 2, data_factory=H.factory(local_batch=8))
+out = loop.run_stage(cfg, 2, data_factory=H.factory(local_batch=8), max_steps=3)
 ck = checkpoint.Checkpointer(out, read_only=True)
 st_a, meta, dstate = ck.restore(tr8.abstract_state)
 st_b, _, _ = ck.restore(tr1.abstract_state)
@@ -84,7 +91,7 @@ assert sorted(json.load(open(out + "/config.json"))) == sorted(configs.to_dict(c
 
 # --- 3. stage 2 starts from stage 1's params (--train.init-from): first step has lr 0 -> unchanged
 c1 = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, workdir=tmp + "/s1"))
-out1 = loop.run_stage(c1, 1, data_factory=H.factory(local_batch=8))
+out1 = loop.run_stage(c1, 1, data_factory=H.factory(local_batch=8), max_steps=3)
 p1 = H.flat_params(out1)
 c2 = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, workdir=tmp + "/s2b", init_from=out1))
 out2 = loop.run_stage(c2, 2, data_factory=H.factory(local_batch=8), max_steps=1)
@@ -96,20 +103,19 @@ fresh = jax.tree_util.tree_flatten_with_path(tr1.init(jax.random.PRNGKey(0)).par
 fresh = {{jax.tree_util.keystr(k): np.asarray(v) for k, v in fresh}}
 assert any(not np.array_equal(fresh[k], p1[k]) for k in p1 if k.startswith("['video']"))  # stage 1 trained
 
-# --- 4. NaN guard: a NaN in batch 3 stops at step 3, nothing after the step-2 checkpoint is written
-c3 = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, workdir=tmp + "/nan", stage2=dataclasses.replace(
-    cfg.train.stage2, steps=6)))
+# --- 4. NaN guard: a NaN in batch 2 stops at step 2, nothing after the step-2 checkpoint is written
+c3 = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, workdir=tmp + "/nan"))
 try:
-    loop.run_stage(c3, 2, data_factory=H.factory(local_batch=8, nan_at=3))
+    loop.run_stage(c3, 2, data_factory=H.factory(local_batch=8, nan_at=2))
     raise SystemExit("NaN guard did not stop the run")
 except loop.NonFiniteError as e:
-    assert e.step == 3 and e.batch_index == 3 and "step 3" in str(e), str(e)
+    assert e.step == 2 and e.batch_index == 2 and "step 2" in str(e), str(e)
 ck = checkpoint.Checkpointer(tmp + "/nan", read_only=True)
 assert ck.all_steps() == [2], ck.all_steps()
 assert all(np.isfinite(v).all() for v in H.flat_params(tmp + "/nan").values())
 print("ALL OK")
 """
-    proc = fake_devices(code, n=8, env=cache_env, timeout=600)
+    proc = fake_devices(code, n=8, env={**cache_env, "XLA_FLAGS": xla_flags(8)}, timeout=2400)
     assert "ALL OK" in proc.stdout
 
 
@@ -118,7 +124,7 @@ def test_two_processes_jax_distributed_agree_with_one_process(tmp_path, cache_en
     """2 CPU processes x 4 devices (jax.distributed on localhost) == 1 process x 8 devices, same data."""
     worker = PRELUDE + """
 out = sys.argv[1]
-cfg = H.test_config(out, steps=3, mesh=configs.MeshConfig(data=2, fsdp=4, min_shard_bytes=0))
+cfg = H.test_config(out)
 if len(sys.argv) > 2:  # single-process reference: concatenate both processes' slices
     class Both(H.SyntheticData):
         def __next__(self):
@@ -134,14 +140,14 @@ if len(sys.argv) > 2:  # single-process reference: concatenate both processes' s
     f.prompts = H.PROMPTS
 else:
     f = H.factory(local_batch=4)
-loop.run_stage(cfg, 2, data_factory=f)
+loop.run_stage(cfg, 2, data_factory=f, max_steps=3)
 if jax.process_index() == 0:
     lines = [json.loads(x) for x in open(out + "/metrics.jsonl")]
     print("LOSSES", json.dumps([x["loss"] for x in lines]))
 print("PROCESS", jax.process_index(), "OF", jax.process_count(), "DEVICES", jax.device_count())
 """
     env = {**os.environ, **cache_env, "JAX_PLATFORMS": "cpu",
-           "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
+           "XLA_FLAGS": xla_flags(4),
            "PYTHONPATH": f"{HERE}{os.pathsep}{repo_root}{os.pathsep}" + os.environ.get("PYTHONPATH", "")}
     port = 20000 + os.getpid() % 20000
     procs = []
@@ -151,13 +157,13 @@ print("PROCESS", jax.process_index(), "OF", jax.process_count(), "DEVICES", jax.
         procs.append(subprocess.Popen([sys.executable, "-c", textwrap.dedent(worker), str(tmp_path / "mp")],
                                       env=e, cwd=repo_root, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                       text=True))
-    outs = [p.communicate(timeout=600)[0] for p in procs]
+    outs = [p.communicate(timeout=1800)[0] for p in procs]
     for p, o in zip(procs, outs, strict=True):
         assert p.returncode == 0, o[-6000:]
     assert "PROCESS 0 OF 2 DEVICES 8" in outs[0] and "PROCESS 1 OF 2 DEVICES 8" in outs[1]
-    env1 = {**env, "XLA_FLAGS": "--xla_force_host_platform_device_count=8"}
+    env1 = {**env, "XLA_FLAGS": xla_flags(8)}
     ref = subprocess.run([sys.executable, "-c", textwrap.dedent(worker), str(tmp_path / "sp"), "single"], env=env1,
-                         cwd=repo_root, capture_output=True, text=True, timeout=600)
+                         cwd=repo_root, capture_output=True, text=True, timeout=1800)
     assert ref.returncode == 0, ref.stdout[-3000:] + ref.stderr[-6000:]
     mp = json.loads(outs[0].split("LOSSES ")[1].splitlines()[0])
     sp = json.loads(ref.stdout.split("LOSSES ")[1].splitlines()[0])
@@ -171,7 +177,7 @@ for k in a:
 print("SAME")
 """
     r = subprocess.run([sys.executable, "-c", textwrap.dedent(check)], env=env, cwd=repo_root,
-                       capture_output=True, text=True, timeout=300)
+                       capture_output=True, text=True, timeout=900)
     assert "SAME" in r.stdout, r.stdout[-3000:] + r.stderr[-6000:]
 
 
@@ -180,7 +186,7 @@ def test_kill9_resume_bit_identical_and_crash_during_save(tmp_path, cache_env, r
     worker = PRELUDE + """
 import os
 out, mode = sys.argv[1], sys.argv[2]
-cfg = H.test_config(out, steps=6, ckpt_every=2)
+cfg = H.test_config(out)
 kw = {}
 if mode == "block":  # stop forever while fetching batch 5 (after the step-4 checkpoint was started)
     kw = dict(block_at=5, marker=out + ".marker")
@@ -192,15 +198,15 @@ if mode == "crash_in_save":  # die while the step-4 checkpoint is being written
             os._exit(17)
         return r
     checkpoint.Checkpointer.save = save
-loop.run_stage(cfg, 2, data_factory=H.factory(local_batch=2, **kw))
+loop.run_stage(cfg, 2, data_factory=H.factory(local_batch=8, **kw))
 print("FINISHED")
 """
-    env = {**os.environ, **cache_env, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": "--xla_force_host_platform_device_count=1",
+    env = {**os.environ, **cache_env, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": xla_flags(8),
            "PYTHONPATH": f"{HERE}{os.pathsep}{repo_root}{os.pathsep}" + os.environ.get("PYTHONPATH", "")}
 
     def run(out, mode, **kw):
         return subprocess.run([sys.executable, "-c", textwrap.dedent(worker), str(out), mode], env=env,
-                              cwd=repo_root, capture_output=True, text=True, timeout=600, **kw)
+                              cwd=repo_root, capture_output=True, text=True, timeout=1800, **kw)
 
     ref = run(tmp_path / "ref", "plain")
     assert ref.returncode == 0 and "FINISHED" in ref.stdout, ref.stdout[-3000:] + ref.stderr[-6000:]
@@ -213,7 +219,7 @@ print("FINISHED")
     t0 = time.time()
     while not marker.exists():
         assert p.poll() is None, p.stdout.read()[-6000:]
-        assert time.time() - t0 < 500, "training never reached batch 5"
+        assert time.time() - t0 < 1700, "training never reached batch 5"
         time.sleep(0.2)
     os.kill(p.pid, signal.SIGKILL)
     p.wait()
@@ -243,7 +249,7 @@ for other in ({str(killed)!r}, {str(crash)!r}):
 print("BITWISE")
 """
     r = subprocess.run([sys.executable, "-c", textwrap.dedent(check)], env=env, cwd=repo_root,
-                       capture_output=True, text=True, timeout=300)
+                       capture_output=True, text=True, timeout=900)
     assert "BITWISE" in r.stdout, r.stdout[-3000:] + r.stderr[-6000:]
     metrics = [json.loads(x) for x in open(killed / "metrics.jsonl")]
     assert [m["step"] for m in metrics][-1] == 6

@@ -29,7 +29,7 @@ def test_config(workdir: str, *, steps: int = 6, ckpt_every: int = 2, mesh=None,
     # smaller frames keep every step in milliseconds on 2 cores; fp32 compute for exact comparisons
     model = dataclasses.replace(m, compute_dtype="float32", wam=dataclasses.replace(m.wam, image_size=32))
     return dataclasses.replace(cfg, model=model, train=train,
-                               mesh=mesh or configs.MeshConfig(min_shard_bytes=0))
+                               mesh=mesh or configs.MeshConfig(data=2, fsdp=4, min_shard_bytes=0))
 
 
 class SyntheticData:

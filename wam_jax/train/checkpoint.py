@@ -4,7 +4,7 @@ Layout of a checkpoint directory (= the stage's ``train.workdir``)::
 
     <dir>/config.json            resolved Config of the run (configs.to_json)
     <dir>/norm_stats.json        {embodiment: {column: KeyStats}} (wam_jax.data.stats format; stages 2/3)
-    <dir>/prompt_table.json/.npy prompt table (wam_jax.models.text save format, or JSON + npy fallback)
+    <dir>/prompt_table.json/.npy prompt table (``wam_jax.models.text.PromptTable.save``)
     <dir>/motion_vocab.json      motion-token vocabulary, when one was built
     <dir>/checkpoints/<step>/    orbax items: params, train_state (step, opt_state, ema, rng), meta (JSON)
     <dir>/data_state/<step>/process_<i>.json   each host's data-iterator state at that step
@@ -197,33 +197,20 @@ def save_assets(workdir: str | os.PathLike, cfg: configs.Config, *, norm_stats: 
 
         save_norm_stats(workdir / NORM_STATS_JSON, norm_stats)
     if prompt_table is not None:
-        save_prompt_table(prompt_table, workdir / PROMPT_TABLE)
+        save_prompt_table(prompt_table, workdir)
     if motion_vocab is not None:
         write_json(workdir / MOTION_VOCAB_JSON, motion_vocab)
 
 
-def save_prompt_table(table: Any, path: Path) -> None:
-    """Prompt table via ``wam_jax.models.text`` when it offers save/load, else JSON + npy."""
-    try:
-        from wam_jax.models import text as text_mod
-    except ImportError:
-        text_mod = None
-    if text_mod is not None and hasattr(text_mod, "save_prompt_table"):
-        text_mod.save_prompt_table(table, str(path))
-        return
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_json(path.with_suffix(".json"), {"prompts": list(table.prompts), "kind": table.kind})
-    np.save(path.with_suffix(".npy"), np.asarray(table.table))
+def save_prompt_table(table: Any, workdir: Path) -> None:
+    """``PromptTable.save``: ``prompt_table.json`` + ``prompt_table.npy`` in the checkpoint dir."""
+    table.save(workdir)
 
 
-def load_prompt_table(path: Path):
-    from wam_jax.models import text as text_mod
+def load_prompt_table(workdir: Path):
+    from wam_jax.models.text import PromptTable
 
-    if hasattr(text_mod, "load_prompt_table"):
-        return text_mod.load_prompt_table(str(path))
-    meta = read_json(path.with_suffix(".json"))
-    return text_mod.PromptTable(prompts=tuple(meta["prompts"]), kind=meta["kind"],
-                                table=np.load(path.with_suffix(".npy")))
+    return PromptTable.load(workdir)
 
 
 def load_config(workdir: str | os.PathLike) -> configs.Config:
@@ -261,8 +248,8 @@ def load_for_inference(workdir: str | os.PathLike, *, step: int | None = None, u
         from wam_jax.data.stats import load_norm_stats
 
         extras["norm_stats"] = load_norm_stats(workdir / NORM_STATS_JSON)
-    if (workdir / (PROMPT_TABLE + ".json")).exists() or (workdir / PROMPT_TABLE).exists():
-        extras["prompt_table"] = load_prompt_table(workdir / PROMPT_TABLE)
+    if (workdir / (PROMPT_TABLE + ".json")).exists():
+        extras["prompt_table"] = load_prompt_table(workdir)
     if (workdir / MOTION_VOCAB_JSON).exists():
         extras["motion_vocab"] = read_json(workdir / MOTION_VOCAB_JSON)
     return cfg, params, extras

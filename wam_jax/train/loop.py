@@ -107,19 +107,26 @@ class Trainer:
         def init_variables(rng):
             return self.model.init_all(rng, ex, ex_rows)
 
-        boxed = jax.eval_shape(init_variables, jax.random.PRNGKey(0))["params"]
-        self.param_logical = boxed
-        abstract_params = nn.unbox(boxed)
         stage_cfg = cfg.train.stage(stage)
-        self.tx, self.schedules = optim.make_optimizer(cfg.train, stage_cfg, stage, abstract_params)
+        # the optimizer only needs the group names; one abstract trace then gives boxed params + state
+        from wam_jax.models.wam import PARAM_KEYS
+
+        self.tx, self.schedules = optim.make_optimizer(cfg.train, stage_cfg, stage, dict.fromkeys(PARAM_KEYS))
         ema_groups = optim.trainable_groups(stage) if cfg.train.ema_decay > 0 else ()
 
+        def state_from(boxed, rng):
+            return state_lib.create(nn.unbox(boxed), self.tx, rng, ema_groups=ema_groups)
+
         def init_state(rng):
-            params = nn.unbox(init_variables(rng)["params"])
-            return state_lib.create(params, self.tx, rng, ema_groups=ema_groups)
+            return state_from(init_variables(rng)["params"], rng)
+
+        def init_both(rng):
+            boxed = init_variables(rng)["params"]
+            return boxed, state_from(boxed, rng)
 
         self._init_state = init_state
-        abstract = jax.eval_shape(init_state, jax.random.PRNGKey(0))
+        boxed, abstract = jax.eval_shape(init_both, jax.random.PRNGKey(0))
+        self.param_logical = boxed
         p_sh = sharding.param_shardings(boxed, mesh, min_bytes=cfg.mesh.min_shard_bytes)
         rep = sharding.replicated(mesh)
         self.state_shardings = state_lib.TrainState(
@@ -138,26 +145,36 @@ class Trainer:
         return jax.jit(self._init_state, out_shardings=self.state_shardings)(rng)
 
     def load_params(self, source: str, state: state_lib.TrainState) -> state_lib.TrainState:
-        """Replace ``state.params`` by the params of a previous stage's checkpoint dir (``--init-from``)."""
-        path = Path(source)
-        if (path / ckpt_lib.CKPT_SUBDIR).is_dir():
-            ck = ckpt_lib.Checkpointer(path, read_only=True, async_save=False)
-            try:
-                params = ck.restore_params(self.abstract_state.params)
-            except Exception as e:  # noqa: BLE001 - re-raised with the fix
-                raise ValueError(
-                    f"--train.init-from {source}: its params do not match this model ({type(e).__name__}: "
-                    f"{str(e)[:400]}); the checkpoint must come from the same model config") from e
-            finally:
-                ck.close()
-            return state.replace(params=params)
-        converted = _load_converted(path, self.abstract_state.params)
-        if converted is not None:
-            return state.replace(params=converted)
-        raise FileNotFoundError(
-            f"--train.init-from {source}: neither a wam_jax checkpoint dir (no {ckpt_lib.CKPT_SUBDIR}/ "
-            "inside) nor converted Cosmos weights; pass the previous stage's train.workdir or the "
-            "output of the converter in wam_jax/convert")
+        """Replace params from ``--train.init-from``: comma-separated sources, applied in order.
+
+        * a previous stage's checkpoint dir (``train.workdir`` of stage 1/2): ALL params;
+        * a Cosmos-Predict2.5 DiT checkpoint file (.safetensors/.pt, official or diffusers layout): ``video``;
+        * a Wan2.1 VAE checkpoint file: ``vae``.
+        """
+        params = dict(state.params)
+        for src in [x for x in source.split(",") if x]:
+            path = Path(src)
+            if (path / ckpt_lib.CKPT_SUBDIR).is_dir():
+                ck = ckpt_lib.Checkpointer(path, read_only=True, async_save=False)
+                try:
+                    params = dict(ck.restore_params(self.abstract_state.params))
+                except Exception as e:  # noqa: BLE001 - re-raised with the fix
+                    raise ValueError(
+                        f"--train.init-from {src}: its params do not match this model ({type(e).__name__}: "
+                        f"{str(e)[:400]}); the checkpoint must come from the same model config") from e
+                finally:
+                    ck.close()
+            elif path.is_file():
+                group, tree = _convert_torch(path, self.cfg)
+                target = self.abstract_state.params[group]
+                params[group] = jax.tree.map(lambda a, t: jax.device_put(np.asarray(a, t.dtype), t.sharding),
+                                             nn.unbox(tree), target)
+            else:
+                raise FileNotFoundError(
+                    f"--train.init-from {src}: neither a wam_jax checkpoint dir (no {ckpt_lib.CKPT_SUBDIR}/ inside) "
+                    "nor a Cosmos DiT / Wan VAE checkpoint file; pass the previous stage's train.workdir or the "
+                    "torch checkpoint files (comma-separated)")
+        return state.replace(params=params)
 
     def jitted(self, batch_spec: Mapping[str, Any]):
         spec = {k: (tuple(v.shape), str(v.dtype)) for k, v in batch_spec.items()}
@@ -172,16 +189,18 @@ class Trainer:
         return self.jitted(batch_spec).lower(self.abstract_state, dict(batch_spec), rng, self.table_spec)
 
 
-def _load_converted(path: Path, abstract_params):
-    """Converted Cosmos weights via ``wam_jax.convert`` (VIDEO's importer), when it offers a loader."""
+def _convert_torch(path: Path, cfg: configs.Config) -> tuple[str, Any]:
+    """A torch checkpoint file -> ("video" | "vae", params) through ``wam_jax.convert`` (strict)."""
+    from wam_jax.convert.common import load_state_dict
+    from wam_jax.convert.cosmos_dit import convert_dit, detect_dit_layout
+    from wam_jax.convert.wan_vae import convert_vae
+
+    sd = load_state_dict(path)
     try:
-        from wam_jax import convert
-    except ImportError:
-        return None
-    loader = getattr(convert, "load_converted_params", None)
-    if loader is None:
-        return None
-    return loader(str(path), abstract_params)
+        detect_dit_layout(sd)
+        return "video", convert_dit(sd, cfg.model.video)["params"]
+    except (KeyError, ValueError):
+        return "vae", convert_vae(sd, cfg.model.vae)["params"]
 
 
 # ------------------------------------------------------------------------------------ data plumbing

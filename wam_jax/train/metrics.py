@@ -133,10 +133,19 @@ def vae_encode_flops(m: ModelConfig) -> float:
     params = jax.eval_shape(lambda: vae.init(jax.random.PRNGKey(0), jnp.zeros(x.shape, x.dtype),
                                              method=WanVAE.encode))
     lowered = jax.jit(lambda p, a: vae.apply(p, a, method=WanVAE.encode)).lower(params, x)
-    cost = lowered.cost_analysis()
+    cost = _first(lowered.cost_analysis())
+    if not cost:  # some backends (jax 0.11 GPU) only analyse compiled executables
+        cost = _first(lowered.compile().cost_analysis())
+    if not cost or "flops" not in cost:
+        raise RuntimeError("XLA cost analysis returned no FLOP count for the VAE encoder; run with "
+                           "--run.no-count-vae-flops (MFU then excludes the frozen VAE forward)")
+    return float(cost["flops"])
+
+
+def _first(cost):
     if isinstance(cost, list | tuple):
-        cost = cost[0]
-    return float(cost.get("flops", 0.0))
+        return cost[0] if cost else None
+    return cost
 
 
 @dataclasses.dataclass(frozen=True)
@@ -187,4 +196,97 @@ def throughput(step_time_s: float, global_batch: int, flops_per_sample: float, n
            "model_tflops_per_step": flops_per_sample * global_batch / 1e12,
            "achieved_tflops_per_device": flops_per_sample * global_batch / step_time_s / n_devices / 1e12}
     out["mfu"] = (flops_per_sample * global_batch / step_time_s / (n_devices * peak)) if peak else float("nan")
+    return out
+
+
+# ------------------------------------------------------------------------------- memory accounting
+def sharded_bytes(tree) -> int:
+    """Bytes one device holds of a tree of ``jax.ShapeDtypeStruct`` (or arrays) carrying shardings."""
+    import jax
+    import numpy as np
+
+    total = 0
+    for x in jax.tree.leaves(tree):
+        shape = x.sharding.shard_shape(x.shape) if getattr(x, "sharding", None) is not None else x.shape
+        total += int(np.prod(shape)) * np.dtype(x.dtype).itemsize
+    return total
+
+
+def activation_bytes_per_device(cfg: Config, stage: int, per_device_batch: int, remat: str) -> dict[str, float]:
+    """Analytic activation memory of one device's micro-batch under ``remat`` (bytes).
+
+    ``full``: each scanned block keeps only its fp32 input (B, L, D) for the backward; one block's internals
+    are live while it is recomputed. ``dots``: also the bf16 matmul outputs of every block. ``none``: all
+    block internals of every block. The frozen VAE keeps nothing for the backward (stop-gradient), but
+    its largest conv activations set a forward peak (reported separately).
+    """
+    m = cfg.model
+    v = m.video
+    b, L, D, N = per_device_batch, video_tokens(m), v.model_channels, m.text.max_tokens
+    cb = 2 if m.compute_dtype == "bfloat16" else 4
+    mlp = int(v.mlp_ratio * D)
+    n_blocks = v.num_blocks + (v.hook_block + 1 if stage >= 2 else 0)
+    # one block's internals kept for its backward (normed inputs, q/k/v, attention probs, MLP hidden)
+    heads = v.num_heads
+    block_internal = b * (L * D * 4 * 6          # fp32 residual/norm/modulation temporaries
+                          + L * 3 * D * cb + L * D * cb   # self-attn q, k, v, out
+                          + heads * L * L * 4             # attention probabilities (xla attention)
+                          + L * D * cb * 2 + heads * L * N * 4  # cross-attn q/out, probabilities
+                          + L * mlp * cb * 2)             # MLP hidden pre/post GELU
+    dots = b * (L * 3 * D + L * D * 3 + L * mlp + L * D) * cb  # matmul outputs saved under "dots"
+    saved_inputs = n_blocks * b * L * D * 4
+    if remat == "full":
+        blocks = saved_inputs + block_internal
+    elif remat == "dots":
+        blocks = saved_inputs + n_blocks * dots + block_internal
+    else:
+        blocks = n_blocks * (block_internal + b * L * D * 4)
+    text = b * N * (v.text_embed_dim * cb + v.crossattn_dim * cb * 2) * (2 if stage >= 2 else 1)
+    w = m.wam
+    # largest VAE activation: full-resolution frames x base_dim channels, a few alive at once
+    vae_peak = 3 * b * w.num_frames * w.image_size * w.image_size * w.num_views * m.vae.base_dim * cb
+    motion = 0.0
+    if stage >= 2:
+        c = m.motion
+        r = cfg.train.stage(stage).repeated_diffusion_steps
+        n_cross = (c.num_blocks + 1) // 2
+        motion = b * (n_cross * 2 * L * c.width * cb  # cross K/V once per sample
+                      + r * c.num_blocks * (1 + c.horizon) * (c.width * 4 * 8 + c.num_heads * L * 4))
+    return {"video_blocks": float(blocks), "text": float(text), "motion": float(motion), "vae_peak": float(vae_peak)}
+
+
+_HLO_COLLECTIVE = None
+
+
+def hlo_collectives(hlo_text: str) -> dict[str, dict[str, float]]:
+    """Static count and result bytes of each collective kind in an (SPMD-partitioned) HLO module text.
+
+    Ops inside a while loop (the scanned layers) appear once but run once per iteration.
+    """
+    import re
+
+    global _HLO_COLLECTIVE
+    if _HLO_COLLECTIVE is None:
+        _HLO_COLLECTIVE = re.compile(
+            r"=\s*(\([^=]*?\)|\S+)\s+(all-gather|all-reduce|reduce-scatter|all-to-all|collective-permute)"
+            r"(?:-start)?\(")
+    shape_re = re.compile(r"(bf16|f16|f32|f64|s32|u32|s8|u8|pred|s64|u64)\[([\d,]*)\]")
+    size = {"bf16": 2, "f16": 2, "f32": 4, "f64": 8, "s32": 4, "u32": 4, "s8": 1, "u8": 1, "pred": 1,
+            "s64": 8, "u64": 8}
+    out: dict[str, dict[str, float]] = {}
+    for line in hlo_text.splitlines():
+        mt = _HLO_COLLECTIVE.search(line)
+        if not mt:
+            continue
+        kind = mt.group(2)
+        nbytes = 0
+        for dt, dims in shape_re.findall(mt.group(1)):
+            n = 1
+            for d in dims.split(","):
+                if d:
+                    n *= int(d)
+            nbytes += n * size[dt]
+        e = out.setdefault(kind, {"count": 0, "bytes": 0.0})
+        e["count"] += 1
+        e["bytes"] += nbytes
     return out

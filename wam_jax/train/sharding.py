@@ -46,7 +46,9 @@ LOGICAL_AXIS_RULES: tuple[tuple[str, Any], ...] = (
     ("adaln", "fsdp"),  # (lora, adaln) modulation kernels: embed is absent, so adaln takes fsdp
     ("adaln", "tensor"),
     ("cross_embed", "fsdp"),
-    ("mlp", "fsdp"),  # 2-d kernels without an embed axis (e.g. (motion_hidden, mlp) is fine either way)
+    ("mlp", "fsdp"),  # fallbacks for kernels without an embed axis (or when tensor = 1)
+    ("heads", "fsdp"),
+    ("vocab", "fsdp"),
     ("kv", None),
     ("lora", None),
     ("patch", None),
@@ -152,7 +154,10 @@ def logical_to_spec(names: tuple | None, shape: tuple[int, ...], mesh: Mesh, *, 
         return P()
     if int(np.prod(shape)) * dtype_bytes < min_bytes or len(shape) < 2:
         return P()
-    axes = nn.logical_to_mesh_axes(tuple(names), rules)
+    # Drop rules onto size-1 mesh axes (e.g. tensor=1) so lower-priority rules can still shard the dim.
+    live = tuple((n, ax) for n, ax in rules
+                 if ax is None or int(np.prod([mesh.shape[a] for a in (ax if isinstance(ax, tuple) else (ax,))])) > 1)
+    axes = nn.logical_to_mesh_axes(tuple(names), live)
     out = []
     for dim, ax in zip(shape, axes, strict=True):
         if ax is None:

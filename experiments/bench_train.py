@@ -1,0 +1,145 @@
+"""`make bench-train`: the full-size stage-2 train step on one GPU at the largest per-device batch that fits.
+
+Reports step time, samples/s, tokens/s and MFU (model FLOPs counted from the architecture, see
+``wam_jax/train/metrics.py``; peak = the measured card's dense bf16 datasheet number), plus the
+compiler's memory analysis and the device's peak memory. Batch search: ``--run.batches 8,16`` tries each
+in order until one runs; ``--run.auto-grow`` then extrapolates from its peak memory to the largest batch
+expected to fit and tries it once (an OOM there is reported, not fatal).
+A profile of the parts (VAE encode alone) is printed with the result.
+
+    WAM_SYSTEM_PYTHON=1 make bench-train                       # cosmos2b on the GPU
+    python -m experiments.bench_train --config tiny --run.batches 2     # CPU smoke run
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+import time
+import traceback
+
+import wam_jax.train  # noqa: F401  (registers the ablation presets; no jax import)
+from wam_jax import configs
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchArgs:
+    stage: int = 2
+    batches: tuple[int, ...] = (16, 8)  # per-device batches to try in order until one runs
+    auto_grow: bool = True  # after the first batch, try the largest batch its memory predicts
+    mem_target: float = 0.90  # fraction of device memory the predicted batch may use
+    steps: int = 5
+    warmup: int = 2
+    time_budget_s: float = 420.0  # stop trying new batch sizes after this much wall time
+    count_vae_flops: bool = True  # include the frozen VAE forward in model FLOPs (XLA cost analysis)
+    profile_vae: bool = True
+    out: str = "runs/bench_train.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class _Args:
+    cfg: configs.Config
+    run: BenchArgs
+
+
+def parse_args(argv):
+    import tyro
+
+    from wam_jax.cli import split_preset
+
+    name, rest = split_preset(argv, "cosmos2b")
+    a = tyro.cli(_Args, default=_Args(cfg=configs.get_config(name), run=BenchArgs()), args=rest,
+                 description=__doc__)
+    return a.cfg, a.run
+
+
+def _fmt_row(r: dict) -> str:
+    mfu = r.get("mfu", float("nan"))
+    return (f"| {r['device_kind']} | {r['stage']} | {r['per_device_batch']} | {r['remat']} | "
+            f"{r['step_time_s'] * 1e3:.1f} | {r['samples_per_s']:.2f} | {r['tokens_per_s']:.0f} | "
+            f"{r['achieved_tflops_per_device']:.1f} | {mfu * 100:.1f}% | "
+            f"{max(r['device_peak_gib']):.1f} / {r['device_capacity_gib']:.1f} | {r['compile_s']:.0f} |")
+
+
+def main(argv=None) -> dict:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    cfg, args = parse_args(argv)
+    import jax
+
+    from wam_jax.train import bench, metrics
+
+    t_start = time.perf_counter()
+    vae_flops = metrics.vae_encode_flops(cfg.model) if args.count_vae_flops else None
+    results, errors = [], []
+    tried = list(args.batches)
+    i = 0
+    while i < len(tried):
+        b = tried[i]
+        i += 1
+        if results and i <= len(args.batches):
+            continue  # the list is a fallback chain: stop at the first batch that ran
+        if results and time.perf_counter() - t_start > args.time_budget_s:
+            errors.append(f"batch {b}: skipped, time budget {args.time_budget_s:.0f}s spent")
+            continue
+        try:
+            r = bench.bench_step(cfg, args.stage, b, devices=jax.devices()[:1], steps=args.steps,
+                                 warmup=args.warmup, vae_flops=vae_flops)
+            results.append(r)
+            print(json.dumps({k: v for k, v in r.items() if k != "step_times_s"}), flush=True)
+        except Exception as e:  # noqa: BLE001 - OOM at a batch size is a result, not a crash
+            msg = f"batch {b}: {type(e).__name__}: {str(e)[:300]}"
+            errors.append(msg)
+            print("FAILED", msg, flush=True)
+            if not results:
+                traceback.print_exc()
+        jax.clear_caches()
+        if args.auto_grow and len(results) == 1 and len(tried) == len(args.batches) \
+                and results[0]["device_capacity_gib"] > 0:
+            r0 = results[0]
+            fixed = r0["compiled_args_gib"]
+            per = (max(r0["device_peak_gib"]) - fixed) / r0["per_device_batch"]
+            if per > 0:
+                nb = int((args.mem_target * r0["device_capacity_gib"] - fixed) / per)
+                nb = nb - nb % 2
+                if nb > r0["per_device_batch"]:
+                    tried.append(nb)
+    prof = {}
+    if args.profile_vae and results:
+        best = max(results, key=lambda r: r["per_device_batch"])
+        try:
+            prof = bench.bench_vae_encode(cfg, best["per_device_batch"])
+            prof["share_of_step"] = prof["vae_encode_s"] / best["step_time_s"]
+        except Exception as e:  # noqa: BLE001
+            prof = {"error": f"{type(e).__name__}: {str(e)[:200]}"}
+    print("\n| card | stage | batch/dev | remat | step ms | samples/s | tokens/s | TFLOP/s/dev | MFU | "
+          "peak GiB / cap | compile s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in results:
+        print(_fmt_row(r))
+    if prof:
+        print(f"\nprofile: {json.dumps(prof)}")
+    for e in errors:
+        print("note:", e)
+    if results:
+        best = max(results, key=lambda r: r["per_device_batch"])
+        f = best["flops_per_sample"]
+        print(f"\nmodel FLOPs/sample: {f['total'] / 1e12:.2f} TFLOP (vae {f['vae'] / 1e12:.2f}, video loss pass "
+              f"{f['video_loss_pass'] / 1e12:.2f}, feature pass {f['feature_pass'] / 1e12:.2f}, motion "
+              f"{f['motion'] / 1e12:.2f}); XLA counts {best['xla_flops_per_device_step'] / 1e12:.2f} TFLOP per "
+              "step (includes rematerialised recompute)")
+        goal = 0.45
+        if best["mfu"] == best["mfu"]:
+            print(f"MFU goal {goal:.0%}: {'met' if best['mfu'] >= goal else 'MISSED'} ({best['mfu']:.1%})")
+    out = {"results": results, "errors": errors, "profile": prof, "config": cfg.name,
+           "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+    if args.out:
+        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+        with open(args.out, "w") as fh:
+            json.dump(out, fh, indent=2)
+    return out
+
+
+if __name__ == "__main__":
+    main()

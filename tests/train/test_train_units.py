@@ -1,0 +1,121 @@
+"""Fast in-process checks of the optimizer, the rule table, FLOP counting and config plumbing."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.sharding import AbstractMesh
+from jax.sharding import PartitionSpec as P
+
+from wam_jax import configs
+from wam_jax.train import metrics, optim, sharding
+
+
+def test_schedule_matches_hf_cosine_with_min_lr():
+    peak, floor, warm, total = 1e-5, 5e-7, 100, 1000
+    f = optim.warmup_cosine(peak, warm, total, floor)
+    for s in (0, 1, 50, 99, 100, 101, 550, 999, 1000, 5000):
+        if s < warm:
+            want = peak * s / warm
+        else:
+            prog = min((s - warm) / (total - warm), 1.0)
+            want = floor + (peak - floor) * 0.5 * (1 + math.cos(math.pi * prog))
+        assert float(f(s)) == pytest.approx(want, rel=1e-5, abs=1e-12), s
+
+
+def test_frozen_groups_have_no_state_and_no_update():
+    cfg = configs.tiny()
+    params = {"video": {"w": jnp.ones((4, 4))}, "motion": {"w": jnp.ones((4, 2)), "b": jnp.ones((2,))},
+              "vae": {"w": jnp.ones((3, 3))}, "text": {}}
+    tx1, sched1 = optim.make_optimizer(cfg.train, cfg.train.stage1, 1, params)
+    st = tx1.init(params)
+    shapes = [x.shape for x in jax.tree.leaves(st)]
+    # Adam mu + nu for the 16 video entries only (plus scalar counts): no motion/vae moments in stage 1
+    assert sorted(s for s in shapes if s) == [(4, 4), (4, 4)]
+    assert set(sched1) == {"video"}
+    g = jax.tree.map(jnp.ones_like, params)
+    st2 = tx1.init(params)
+    for _ in range(3):
+        upd, st2 = tx1.update(g, st2, params)
+    assert all(float(jnp.abs(u).max()) == 0 for u in jax.tree.leaves(upd["vae"]) + jax.tree.leaves(upd["motion"]))
+    assert float(jnp.abs(upd["video"]["w"]).max()) > 0
+    tx2, sched2 = optim.make_optimizer(cfg.train, cfg.train.stage2, 2, params)
+    assert set(sched2) == {"video", "motion"}
+    assert float(sched2["motion"](1)) == pytest.approx(cfg.train.motion_lr * 1 / cfg.train.stage2.warmup_steps)
+    with pytest.raises(ValueError, match="unexpected top-level keys"):
+        optim.param_labels({"video": {}, "bogus": {}}, 2)
+
+
+def test_logical_rules_on_the_paper_mesh():
+    mesh = AbstractMesh((16, 8, 1), sharding.MESH_AXES)
+    spec = lambda names, shape: sharding.logical_to_spec(names, shape, mesh)  # noqa: E731
+    assert spec(("embed", "mlp"), (2048, 8192)) == P("fsdp", None)
+    assert spec(("mlp", "embed"), (8192, 2048)) == P(None, "fsdp")
+    assert spec(("layers", "embed", "heads"), (28, 2048, 2048)) == P(None, "fsdp", None)
+    assert spec(("lora", "adaln"), (256, 6144)) == P(None, "fsdp")
+    assert spec(("text_embed", "cross_embed"), (100352, 1024)) == P("fsdp", None)
+    assert spec((None, "heads"), (2048, 768)) == P(None, "fsdp")  # tensor=1: heads falls back to fsdp
+    assert spec(("embed",), (2048,)) == P()  # vectors stay replicated
+    assert spec(("embed", "mlp"), (2047, 8192)) == P(None, None)  # non-divisible dim -> replicated
+    tmesh = AbstractMesh((2, 2, 2), sharding.MESH_AXES)
+    assert sharding.logical_to_spec(("embed", "mlp"), (2048, 8192), tmesh) == P("fsdp", "tensor")
+
+
+def test_mesh_shape_resolution_errors():
+    assert sharding.resolve_mesh_shape(configs.MeshConfig(data=16, fsdp=-1), 128) == (16, 8, 1)
+    with pytest.raises(ValueError, match="not divisible"):
+        sharding.resolve_mesh_shape(configs.MeshConfig(data=3, fsdp=-1), 8)
+    with pytest.raises(ValueError, match="uses 4 devices"):
+        sharding.resolve_mesh_shape(configs.MeshConfig(data=2, fsdp=2), 8)
+    with pytest.raises(ValueError, match="WAM_NUM_PROCESSES"):
+        sharding.initialize_distributed({"WAM_COORDINATOR_ADDRESS": "localhost:1"})
+    assert sharding.initialize_distributed({}) is False
+
+
+def test_flop_count_of_the_full_size_video_pass():
+    m = configs.cosmos2b().model
+    assert metrics.video_tokens(m) == 3 * 14 * 14
+    L, D, N = 588, 2048, 512
+    per_block = (2 * L * D * 3 * D + 4 * L * L * D + 2 * L * D * D  # self-attention
+                 + 2 * L * D * D + 4 * N * 1024 * D + 4 * L * N * D + 2 * L * D * D  # cross-attention
+                 + 4 * L * D * 4 * D)  # MLP
+    assert metrics.video_block_flops(m) == pytest.approx(per_block, rel=0.01)
+    full = metrics.video_pass_flops(m)
+    assert 28 * per_block < full < 28 * per_block * 1.02
+    s1 = metrics.train_flops_per_sample(configs.cosmos2b(), 1)
+    s2 = metrics.train_flops_per_sample(configs.cosmos2b(), 2)
+    assert s1.feature_pass == 0 and s1.motion == 0
+    # stage 2 adds the hooked pass (18 of 28 blocks, fwd+bwd) and the motion head
+    assert s2.feature_pass == pytest.approx(3 * (metrics.video_pass_flops(m, 18) + metrics.text_projection_flops(m)))
+    assert s2.total > s1.total
+    thr = metrics.throughput(2.0, 16, s2.total, 1, 989.4e12, 588)
+    assert thr["mfu"] == pytest.approx(16 * s2.total / 2.0 / 989.4e12)
+    assert metrics.peak_flops("NVIDIA H100 80GB HBM3") == 989.4e12 and metrics.peak_flops("cpu") is None
+
+
+def test_hlo_collective_parser():
+    hlo = """
+  %ag = bf16[8,2048]{1,0} all-gather(bf16[1,2048]{1,0} %p), replica_groups={}
+  %ar = (f32[4]{0}, f32[2,2]{1,0}) all-reduce-start(f32[4]{0} %a, f32[2,2]{1,0} %b), to_apply=%sum
+  %rs = f32[16]{0} reduce-scatter(f32[128]{0} %c), dimensions={0}
+  %x = f32[16]{0} add(f32[16]{0} %rs, f32[16]{0} %rs)
+"""
+    c = metrics.hlo_collectives(hlo)
+    assert c["all-gather"] == {"count": 1, "bytes": 8 * 2048 * 2}
+    assert c["all-reduce"] == {"count": 1, "bytes": (4 + 4) * 4}
+    assert c["reduce-scatter"] == {"count": 1, "bytes": 64}
+    assert "add" not in c
+
+
+def test_ablation_presets_registered():
+    import wam_jax.train  # noqa: F401
+
+    a = configs.get_config("cosmos2b_wo_stage2")
+    assert a.train.init_from == "runs/cosmos2b/stage1" and a.train.workdir == "runs/cosmos2b_wo_stage2/stage3"
+    b = configs.get_config("cosmos2b_wo_stage1")
+    assert b.train.init_from == "" and b.model == configs.cosmos2b().model
+    assert np.isclose(b.train.video_lr, 1e-5)

@@ -1,0 +1,122 @@
+"""Timing of the real sharded train step (used by ``make bench-train`` and ``make bench-scaling``).
+
+:func:`bench_step` materialises the state (random init) on the given devices, compiles the stage's step
+for a per-device batch, runs ``warmup`` + ``steps`` steps on a fixed random batch (data loading is not
+part of the measurement: ``make bench-data`` measures the pipeline), and reports the median step time,
+samples/s, tokens/s, MFU against the card's peak, the compiler's memory analysis and the device's peak
+memory. Timings call ``block_until_ready`` on the outputs of every step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from wam_jax import configs
+from wam_jax.train import metrics, sharding
+
+GiB = float(1 << 30)
+
+
+def device_peak_bytes(devices) -> list[float]:
+    out = []
+    for d in devices:
+        try:
+            s = d.memory_stats() or {}
+        except Exception:  # noqa: BLE001 - CPU devices have no stats
+            s = {}
+        out.append(float(s.get("peak_bytes_in_use", float("nan"))))
+    return out
+
+
+def device_capacity_bytes(device) -> float:
+    try:
+        s = device.memory_stats() or {}
+    except Exception:  # noqa: BLE001
+        s = {}
+    return float(s.get("bytes_limit", float("nan")))
+
+
+def bench_step(cfg: configs.Config, stage: int, per_device_batch: int, *, devices=None, data: int = 1,
+               steps: int = 5, warmup: int = 2, vae_flops: float | None = None) -> dict[str, Any]:
+    """Compile and time the stage's train step on ``devices`` (mesh data x fsdp, fsdp = rest)."""
+    from wam_jax.train.loop import Trainer, example_batch, select_batch
+    from wam_jax.train.plan import table_spec
+
+    devices = list(jax.devices() if devices is None else devices)
+    mesh_cfg = dataclasses.replace(cfg.mesh, data=data, fsdp=-1, tensor=1)
+    cfg = dataclasses.replace(cfg, mesh=mesh_cfg)
+    mesh = sharding.make_mesh(mesh_cfg, devices)
+    n = mesh.size
+    gb = per_device_batch * sharding.data_parallel_size(mesh)
+    t0 = time.perf_counter()
+    tr = Trainer(cfg, stage, mesh, table_spec(cfg, 1))
+    state = tr.init(jax.random.PRNGKey(0))
+    jax.block_until_ready(state)
+    init_s = time.perf_counter() - t0
+    print(f"[bench] stage {stage} batch {per_device_batch}/device on {n} device(s): state initialised in "
+          f"{init_s:.0f}s", flush=True)
+    host = select_batch(example_batch(cfg, gb, stage), stage)
+    batch = {k: jax.device_put(v, sharding.batch_sharding(mesh, v.ndim)) for k, v in host.items()}
+    table = jax.device_put(jnp.zeros(tr.table_spec.shape, tr.table_spec.dtype), sharding.replicated(mesh))
+    fn = tr.jitted(batch)
+    rng = jax.random.PRNGKey(1)
+    t1 = time.perf_counter()
+    compiled = fn.lower(state, batch, rng, table).compile()
+    compile_s = time.perf_counter() - t1
+    print(f"[bench] step compiled in {compile_s:.0f}s", flush=True)
+    ma = compiled.memory_analysis()
+    times = []
+    for i in range(warmup + steps):
+        ts = time.perf_counter()
+        state, m = compiled(state, batch, jax.random.fold_in(rng, i), table)
+        jax.block_until_ready((state, m))
+        if i >= warmup:
+            times.append(time.perf_counter() - ts)
+    loss = float(m["loss"])
+    if not np.isfinite(loss):
+        raise FloatingPointError(f"bench step produced a non-finite loss {loss}")
+    step_s = float(np.median(times))
+    flops = metrics.train_flops_per_sample(cfg, stage, vae_flops=vae_flops)
+    kind = devices[0].device_kind
+    peak = metrics.peak_flops(kind, cfg.model.compute_dtype)
+    thr = metrics.throughput(step_s, gb, flops.total, n, peak, metrics.tokens_per_sample(cfg))
+    cost = compiled.cost_analysis()
+    if isinstance(cost, list | tuple):
+        cost = cost[0] if cost else {}
+    return {
+        "stage": stage, "devices": n, "device_kind": kind, "mesh": dict(mesh.shape),
+        "per_device_batch": per_device_batch, "global_batch": gb, "remat": cfg.train.remat,
+        "compute_dtype": cfg.model.compute_dtype, "attention": cfg.model.video.attention,
+        "init_s": init_s, "compile_s": compile_s, "step_times_s": times, **thr,
+        "flops_per_sample": flops.as_dict(), "vae_flops_counted": vae_flops is not None,
+        "xla_flops_per_device_step": float((cost or {}).get("flops", float("nan"))),
+        "peak_flops_per_device": peak, "loss": loss,
+        "compiled_temp_gib": float(ma.temp_size_in_bytes) / GiB if ma is not None else float("nan"),
+        "compiled_args_gib": float(ma.argument_size_in_bytes) / GiB if ma is not None else float("nan"),
+        "device_peak_gib": [b / GiB for b in device_peak_bytes(mesh.devices.flat)],
+        "device_capacity_gib": device_capacity_bytes(devices[0]) / GiB,
+    }
+
+
+def bench_vae_encode(cfg: configs.Config, batch: int, *, steps: int = 3) -> dict[str, float]:
+    """Time the frozen VAE encode of ``batch`` windows alone (part of the step's profile)."""
+    from wam_jax.models.vae import WanVAE, frames_to_unit
+
+    w = cfg.model.wam
+    vae = WanVAE(cfg.model.vae, jnp.dtype(cfg.model.compute_dtype))
+    x = jnp.zeros((batch, w.num_frames, w.image_size, w.image_size * w.num_views, 3), jnp.uint8)
+    params = vae.init(jax.random.PRNGKey(0), frames_to_unit(x[:1]), method=WanVAE.encode)
+    f = jax.jit(lambda p, a: vae.apply(p, frames_to_unit(a), method=WanVAE.encode))
+    jax.block_until_ready(f(params, x))
+    ts = []
+    for _ in range(steps):
+        t = time.perf_counter()
+        jax.block_until_ready(f(params, x))
+        ts.append(time.perf_counter() - t)
+    return {"vae_encode_s": float(np.median(ts)), "batch": batch}
