@@ -20,10 +20,10 @@ from envs import g1
 from envs import tokenizer_motions as tm
 from envs.experts import common
 
-VMAX = 0.35  # m/s hand speed
+VMAX = np.array([0.35, 0.15, 0.1, 0.3, 0.35, 0.3, 0.2])  # m/s hand speed per phase (slow final approach)
 LIFT_Z = 0.93
 # phase boundaries (control steps) and gripper command (1 open, 0 closed)
-PHASES = np.array([0, 40, 85, 105, 140, 195, 225, 10_000])
+PHASES = np.array([0, 50, 92, 110, 142, 195, 225, 10_000])
 GRIP = np.array([1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 
 
@@ -33,8 +33,8 @@ def _chain():
 
 
 def _goal(phase, bottle, basket, hand):
-    pre = bottle + jnp.array([-0.10, 0.0, 0.005])
-    grasp = bottle + jnp.array([0.0, 0.0, 0.005])
+    pre = bottle + jnp.array([-0.12, 0.0, 0.005])
+    grasp = bottle + jnp.array([-0.012, 0.0, 0.005])  # a little short: PD overshoot must not push the bottle
     lift = jnp.concatenate([hand[:2], jnp.array([LIFT_Z])])
     over = basket + jnp.array([0.0, 0.0, 0.21])
     lower = basket + jnp.array([0.0, 0.0, 0.16])
@@ -54,7 +54,7 @@ def policy(params, obs, rng, horizon: int = common.HORIZON):
     phase = jnp.clip(jnp.searchsorted(jnp.asarray(PHASES), steps, side="right") - 1, 0, len(GRIP) - 1)
     goals = jax.vmap(lambda ph: _goal(ph, pr["bottle_pos"], pr["basket_pos"], hand))(phase)
     d = goals - hand
-    reach = VMAX * g1.CTRL_DT * (jnp.arange(n) + 4.0)[:, None]
+    reach = (jnp.asarray(VMAX)[phase] * g1.CTRL_DT * (jnp.arange(n) + 4.0))[:, None]
     dist = jnp.linalg.norm(d, axis=-1, keepdims=True)
     targets = hand + d * jnp.minimum(1.0, reach / jnp.maximum(dist, 1e-6))
     q_chain0 = jnp.concatenate([q_now[g1.WAIST], q_now[g1.RIGHT_ARM]])

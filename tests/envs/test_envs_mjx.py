@@ -1,0 +1,55 @@
+"""The jitted, batched MJX rollout (one compile shared by the tests of this file), faults, bad input."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs import tokenizer as tok
+from envs.env import Env
+from envs.experts import kick_soccer as expert
+from envs.render import Renderer
+from envs.rollout import make_rollout
+
+N_ENVS = 3
+
+
+@pytest.fixture(scope="module")
+def setup():
+    env = Env("kick_soccer")
+    params = tok.load()
+    run = make_rollout(expert.policy, "kick_soccer", N_ENVS, 4, 2, env=env,
+                       renderer=Renderer.create(env.sim.model, 8, 8), n_video=1)
+    clean = jax.device_get(run(params, jax.random.PRNGKey(0), jnp.zeros(N_ENVS, bool)))
+    return env, params, run, clean
+
+
+def test_batched_rollout_runs(setup):
+    _, _, _, out = setup
+    assert out["success"].shape == (N_ENVS,) and out["frames"].shape == (2, 1, 8, 8, 3)
+    assert not out["nan"].any() and np.isfinite(out["final_root"]).all()
+    # the robot stood: pelvis near the standing height
+    assert np.all(np.abs(out["final_root"][:, 2] - 0.755) < 0.05)
+
+
+def test_nan_env_is_frozen_and_isolated(setup):
+    _, params, run, clean = setup
+    poison = jnp.array([False, True, False])
+    out = jax.device_get(run(params, jax.random.PRNGKey(0), poison))
+    assert out["nan"].tolist() == [False, True, False] and not out["success"][1]
+    np.testing.assert_allclose(out["final_root"][[0, 2]], clean["final_root"][[0, 2]], atol=1e-5)
+
+
+def test_wrong_action_shape_and_unknown_task(setup):
+    env, params, _, _ = setup
+    bad = lambda p, obs, rng: jnp.zeros((16, 65))  # noqa: E731
+    with pytest.raises(ValueError, match=r"\(H, 66\)"):
+        make_rollout(bad, "kick_soccer", 2, 2, 1, env=env)(params, jax.random.PRNGKey(0))
+    short = lambda p, obs, rng: jnp.zeros((4, 66))  # noqa: E731
+    with pytest.raises(ValueError, match="horizon"):
+        make_rollout(short, "kick_soccer", 2, 2, 8, env=env)(params, jax.random.PRNGKey(0))
+    state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match=r"\(66,\)"):
+        jax.eval_shape(env.step, state, jnp.zeros((2, 66)))
+    with pytest.raises(KeyError, match="unknown task"):
+        make_rollout(expert.policy, "no_such_task", 2, 2, 1)
