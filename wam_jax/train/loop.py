@@ -208,20 +208,15 @@ def _prompt_table(cfg: configs.Config, stage: int, data_factory):
     from wam_jax.models.text import build_prompt_table
 
     if data_factory is not None and hasattr(data_factory, "prompts"):
-        prompts = list(data_factory.prompts)
+        prompts, where = list(data_factory.prompts), "the data factory"
     else:
-        from wam_jax.data.loader import collect_prompts
+        from wam_jax.data.loader import collect_prompts, stage_roots
 
-        prompts = collect_prompts(stage_roots(cfg, stage))
+        roots = stage_roots(cfg, stage)
+        prompts, where = collect_prompts(roots, include_empty=cfg.data.prompt_dropout > 0), f"datasets {roots}"
     if not prompts:
-        raise ValueError(f"stage {stage}: the datasets {stage_roots(cfg, stage)} hold no task prompts")
-    cache = cfg.model.text.cache_path or None
-    return build_prompt_table(prompts, cfg.model.text, cache) if cache else build_prompt_table(prompts, cfg.model.text)
-
-
-def stage_roots(cfg: configs.Config, stage: int) -> list[str]:
-    d = cfg.data
-    return [{1: d.stage1_dataset, 2: d.stage2_dataset, 3: d.dataset}[stage]]
+        raise ValueError(f"stage {stage}: {where} hold no task prompts")
+    return build_prompt_table(prompts, cfg.model.text, cfg.model.text.cache_path or None)
 
 
 def _make_data(cfg, stage, prompts, data_factory):
