@@ -88,13 +88,15 @@ class TaskResult:
 
 def evaluate_task(task_name: str, policy_kind: str, *, n_envs: int, n_steps: int, exec_steps: int, seed: int,
                   root_assist: float, backend: str, render_size: int, micro_batch: int, latency_steps: int,
-                  num_videos: int, out_dir: Path, progress=None) -> TaskResult:
+                  num_videos: int, out_dir: Path, progress=None, policy_fn=None,
+                  policy_params=None) -> TaskResult:
     task = get_task(task_name)
     params = tok.load()
     controller = ctl.TokenController(params, ctl.ControllerConfig(assist=root_assist))
     env = Env(task, controller)
     steps = n_steps or env.episode_steps
-    policy = resolve_policy(policy_kind, task_name)
+    policy = resolve_policy(policy_kind, task_name) if policy_fn is None else policy_fn
+    pparams = params if policy_fn is None else policy_params  # e.g. wam_jax.policy.Policy.params
     t0 = time.time()
     rng = jax.random.PRNGKey(seed)
     video = None
@@ -105,7 +107,7 @@ def evaluate_task(task_name: str, policy_kind: str, *, n_envs: int, n_steps: int
         renderer = Renderer.create(env.sim.model, render_size, render_size)
         run = make_rollout(policy, task, n_envs, steps, exec_steps, env=env, renderer=renderer,
                            micro_batch=micro_batch, latency_steps=latency_steps, n_video=num_videos)
-        out = jax.device_get(run(params, rng))
+        out = jax.device_get(run(pparams, rng))
         succ, st, fell, nan = out["success"], out["success_t"], out["fell"], out["nan"]
         if num_videos:
             video = np.asarray(out["frames"])[:, 0]  # first env, one frame per policy query
@@ -126,7 +128,7 @@ def evaluate_task(task_name: str, policy_kind: str, *, n_envs: int, n_steps: int
 
         if latency_steps:
             raise ValueError("latency_steps is only modelled by the mjx backend; use --run.backend mjx")
-        state = rollout_cpu(env, policy, params, rng, n_envs, steps, exec_steps, record=record, progress=progress)
+        state = rollout_cpu(env, policy, pparams, rng, n_envs, steps, exec_steps, record=record, progress=progress)
         succ, st, fell, nan = (np.asarray(x) for x in (state.success, state.success_t, state.fell, state.nan))
         if frames:
             video, fps = np.stack(frames), 25

@@ -3,6 +3,7 @@
     python -m experiments.eval_mjx                                   # expert, every task with an expert
     python -m experiments.eval_mjx --run.policy random --eval.n-envs 64 --eval.tasks kick_soccer
     python -m experiments.eval_mjx --run.backend mjx --eval.n-envs 1024    # on a GPU
+    python -m experiments.eval_mjx --checkpoint runs/tiny/stage3 --eval.tasks kick_soccer   # a trained policy
 
 Writes <eval.out_dir>/results.json, results.md (Wilson 95% intervals), success.png and <task>.mp4.
 The root-assist strength (``--eval.root-assist``, 0 = fully physical) is reported with every result.
@@ -18,7 +19,8 @@ import jax
 
 @dataclasses.dataclass(frozen=True)
 class EvalArgs:
-    policy: str = "expert"  # expert | random
+    policy: str = "expert"  # expert | random (ignored when --run.checkpoint is given)
+    checkpoint: str = ""  # a trained MotionWAM checkpoint dir: evaluate it through wam_jax.policy's sample_fn
     backend: str = "auto"  # auto (mjx on an accelerator, else cpu) | mjx | cpu (C MuJoCo, same env functions)
 
 
@@ -40,6 +42,9 @@ def _parse(argv):
 
     Args.__annotations__ = {"cfg": Annotated[configs.Config, tyro.conf.arg(name="")], "run": EvalArgs}
     argv = sys.argv[1:] if argv is None else list(argv)
+    # `--checkpoint DIR` is the documented spelling of --run.checkpoint
+    argv = ["--run.checkpoint" if a == "--checkpoint" else a.replace("--checkpoint=", "--run.checkpoint=", 1)
+            for a in argv]
     name, rest = cli.split_preset(argv, "tiny")
     default = Args(cfg=configs.get_config(name), run=EvalArgs())
     parsed = tyro.cli(Args, default=default, args=rest,
@@ -58,8 +63,22 @@ def main(argv=None) -> list:
     ev = cfg.eval
     backend = run.backend
     if backend == "auto":
-        backend = "mjx" if jax.default_backend() != "cpu" else "cpu"
-    if run.policy == "expert":
+        backend = "mjx" if jax.default_backend() != "cpu" or run.checkpoint else "cpu"
+    pol = None
+    if run.checkpoint:  # the policy sees rendered images: MJX backend, render size = its image size
+        from wam_jax.policy import load_policy
+
+        pol = load_policy(run.checkpoint)
+        if backend != "mjx" or pol.image_shape[:2] != (ev.render_size, ev.render_size):
+            raise SystemExit(f"--run.checkpoint needs --run.backend mjx and --eval.render-size "
+                             f"{pol.image_shape[0]} (the policy's image size); got {backend}, {ev.render_size}")
+        from envs.tasks.base import get_task, list_tasks
+
+        tasks = list(ev.tasks) or [t for t in list_tasks() if get_task(t).prompt in pol.prompts]
+        if not tasks:
+            raise SystemExit(f"no registered task's prompt is in the checkpoint's prompt table {pol.prompts}; "
+                             "pass --eval.tasks")
+    elif run.policy == "expert":
         tasks = list(ev.tasks) or evaluate.tasks_with_experts()
     else:
         from envs.tasks.base import list_tasks
@@ -75,11 +94,13 @@ def main(argv=None) -> list:
                                    seed=ev.seed, root_assist=ev.root_assist, backend=backend,
                                    render_size=ev.render_size, micro_batch=ev.policy_micro_batch,
                                    latency_steps=ev.latency_steps, num_videos=ev.num_videos, out_dir=out,
-                                   progress=lambda it, n=name: progress(it, desc=n, leave=False))
+                                   progress=lambda it, n=name: progress(it, desc=n, leave=False),
+                                   **({} if pol is None else {"policy_fn": pol.env_policy_fn(get_task(name).prompt),
+                                                              "policy_params": pol.params}))
         print(f"{r.task}: {r.successes}/{r.n} = {r.success_rate:.2f} CI95 [{r.ci95[0]:.2f}, {r.ci95[1]:.2f}] "
               f"falls {r.falls} nan {r.nan_envs} ({r.seconds:.0f} s)", flush=True)
         results.append(r)
-    meta = {"policy": run.policy, "backend": backend, "root_assist": ev.root_assist, "renderer": renderer,
+    meta = {"policy": run.checkpoint or run.policy, "backend": backend, "root_assist": ev.root_assist, "renderer": renderer,
             "exec_steps": ev.exec_steps, "latency_steps": ev.latency_steps, "seed": ev.seed, "config": cfg.name}
     evaluate.write_reports(results, meta, out)
     print(f"wrote {out}/results.json, results.md, success.png", flush=True)

@@ -37,6 +37,7 @@ This module imports jax/flax and the model, never mujoco, torch or grain.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import threading
 import time
 from collections.abc import Sequence
@@ -62,6 +63,26 @@ def bucket_size(n: int, max_batch: int) -> int:
     while b < n:
         b *= 2
     return min(b, max_batch)
+
+
+def _sample(model_cfg, params: dict, obs_batch: dict, rng: jax.Array) -> jax.Array:
+    """The body of :meth:`Policy.sample_fn` (pure; ``model_cfg`` is static)."""
+    from wam_jax.models.wam import MotionWAM
+
+    eid = jnp.asarray(obs_batch["embodiment_id"], jnp.int32)
+    rows = jnp.take(params["prompts"], jnp.asarray(obs_batch["prompt_id"], jnp.int32), axis=0)
+    x = MotionWAM(model_cfg).apply({"params": params["model"]}, obs_batch["image"],
+                                   jnp.asarray(obs_batch["state"], jnp.float32), rows, eid, rng,
+                                   method=MotionWAM.sample_actions)
+    scale = jnp.take(params["action_scale"], eid, axis=0)[:, None, :]
+    offset = jnp.take(params["action_offset"], eid, axis=0)[:, None, :]
+    return x.astype(jnp.float32) * scale + offset
+
+
+@functools.lru_cache(maxsize=16)
+def _jitted_sample(model_cfg):
+    """One jitted sample function per (hashable, frozen) inference ModelConfig."""
+    return jax.jit(functools.partial(_sample, model_cfg))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,7 +147,9 @@ class Policy:
         self.horizon, self.action_dim, self.state_dim = m.horizon, m.action_dim, m.state_dim
         self.params = jax.device_put(params)
         self._rng = jax.random.PRNGKey(seed)
-        self.jit_sample_fn = jax.jit(self.sample_fn)
+        # shared by every Policy of the same inference ModelConfig (params are arguments): a second
+        # checkpoint of the same shape, or a second Policy object, reuses the compiled programs
+        self.jit_sample_fn = _jitted_sample(self.model_cfg)
         self._device_lock = threading.Lock()  # one device call at a time, whoever calls (never interleaved)
         self._extra_metadata = dict(metadata or {})
 
@@ -179,16 +202,7 @@ class Policy:
         jit- and vmap-able; ``obs_batch`` keys ``image`` uint8 (B, S, S*V, 3), ``state`` f32 (B, 64)
         normalised, ``prompt_id`` int32 (B,), ``embodiment_id`` int32 (B,).
         """
-        from wam_jax.models.wam import MotionWAM
-
-        eid = jnp.asarray(obs_batch["embodiment_id"], jnp.int32)
-        rows = jnp.take(params["prompts"], jnp.asarray(obs_batch["prompt_id"], jnp.int32), axis=0)
-        x = self.model.apply({"params": params["model"]}, obs_batch["image"],
-                             jnp.asarray(obs_batch["state"], jnp.float32), rows, eid, rng,
-                             method=MotionWAM.sample_actions)
-        scale = jnp.take(params["action_scale"], eid, axis=0)[:, None, :]
-        offset = jnp.take(params["action_offset"], eid, axis=0)[:, None, :]
-        return x.astype(jnp.float32) * scale + offset
+        return _sample(self.model_cfg, params, obs_batch, rng)
 
     def single_fn(self, params: dict, obs: dict, rng: jax.Array) -> jax.Array:
         """Unbatched variant ``(params, obs, rng) -> (H, action_dim)`` (the SIM rollout's policy

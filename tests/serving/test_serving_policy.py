@@ -1,0 +1,126 @@
+"""wam_jax.policy on a real tiny checkpoint: load, infer, transforms against independent references
+(the data pipeline's inverse action transform, SIM's g1 state transform), sample_fn under jit and vmap,
+and import hygiene (no mujoco / torch / grain)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+from conftest import IMAGE_SIZE, REPO
+
+from wam_jax import motion_tokens as mt
+from wam_jax.serving.protocol import RequestError
+
+
+@pytest.fixture(scope="module")
+def policy(tiny_checkpoint, server_process):  # server_process: start compiling in parallel
+    from wam_jax.policy import load_policy
+
+    return load_policy(str(tiny_checkpoint), max_batch=2)
+
+
+PROMPTS = ("walk forward", "turn left")  # the tasks of the two procedural episodes
+
+
+def _raw_state(rs):
+    return np.concatenate([rs.uniform(-3, 3, 29), rs.uniform(0, 1, 2), [0, 0, -1], [0.7]]).astype(np.float32)
+
+
+def test_imports_do_not_pull_mujoco_torch_grain():
+    code = (
+        "import sys, wam_jax.policy, wam_jax.serving, wam_jax.serving.server, wam_jax.serving.client\n"
+        "bad = sorted(m for m in ('mujoco', 'torch', 'grain') if m in sys.modules)\n"
+        "assert not bad, bad\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO)
+    # the robot-side client does not even need jax
+    code2 = ("import sys, wam_jax.serving.client, wam_jax.serving.chunking\n"
+             "assert 'jax' not in sys.modules, 'client imported jax'\n")
+    subprocess.run([sys.executable, "-c", code2], check=True, cwd=REPO)
+
+
+def test_load_and_infer(policy):
+    assert sorted(policy.prompts) == sorted(PROMPTS)
+    assert policy.image_shape == (IMAGE_SIZE, IMAGE_SIZE, 3)
+    assert policy.raw_state_dim == 35 and policy.embodiment_id == 0
+    rs = np.random.default_rng(0)
+    obs = {"image": rs.integers(0, 256, policy.image_shape, dtype=np.uint8), "state": _raw_state(rs),
+           "prompt": PROMPTS[1]}
+    out = policy.infer(obs)
+    a = out["actions"]
+    assert a.shape == (16, 66) and a.dtype == np.float32 and np.isfinite(a).all()
+    assert out["motion_tokens"].shape == (16, 2, 32) and out["grippers"].shape == (16, 2)
+    np.testing.assert_array_equal(out["motion_tokens"], mt.quantize(a[:, :64]).reshape(16, 2, 32))
+    np.testing.assert_array_equal(out["grippers"], a[:, 64:])
+    t = out["policy_timing"]
+    assert t["infer_ms"] >= t["compute_ms"] > 0 and t["batch_size"] == 1
+    # batched path = one device call, same shapes
+    outs = policy.infer_batch([obs, {**obs, "prompt": PROMPTS[0]}, obs])
+    assert len(outs) == 3 and all(o["actions"].shape == (16, 66) for o in outs)
+    assert outs[0]["policy_timing"]["batch_size"] == 2 and outs[2]["policy_timing"]["batch_size"] == 1
+    # errors name the problem
+    with pytest.raises(RequestError, match="unknown prompt") as ei:
+        policy.infer({**obs, "prompt": "dance"})
+    assert ei.value.kind == "unknown_prompt"
+    with pytest.raises(RequestError, match=rf"expected \({IMAGE_SIZE}, {IMAGE_SIZE}, 3\)"):
+        policy.infer({**obs, "image": obs["image"][: IMAGE_SIZE // 2]})
+    with pytest.raises(RequestError, match="exactly one of"):
+        policy.infer({**obs, "state_normalized": np.zeros(64, np.float32)})
+
+
+def test_transforms_match_data_pipeline_and_sim(policy, tiny_checkpoint):
+    """state: policy.state_fn == SIM's g1_spec.state_to_model (and its jnp twin); actions: sample_fn ==
+    the model's normalised chunk + the data pipeline's unnormalize_actions."""
+    from envs import g1_spec
+    from wam_jax.data import transforms
+    from wam_jax.data.stats import load_norm_stats
+
+    stats = load_norm_stats(tiny_checkpoint / "norm_stats.json")["g1_sim"]  # what training saved
+    rs = np.random.default_rng(3)
+    raw = np.stack([_raw_state(rs) for _ in range(2)])
+    ours = np.stack([policy.state_fn(r) for r in raw])
+    st = stats["observation.state"]
+    sims = g1_spec.state_to_model(raw, {"min": st.min, "max": st.max})
+    # dims whose dataset range is 0 (e.g. gravity z of an always-upright dataset): the data pipeline, and
+    # so training and the policy, map them to 0; g1_spec.state_to_model maps them to -1. Compare the rest.
+    const = np.concatenate([np.zeros(58, bool), (st.max - st.min)[29:35] < 1e-6])
+    np.testing.assert_allclose(ours[:, ~const], sims[:, ~const], atol=1e-5)
+    np.testing.assert_array_equal(ours[:, const], 0.0)
+    np.testing.assert_allclose(np.asarray(jax.jit(policy.state_fn_jax)(raw)), ours, atol=1e-5)  # on-device twin
+
+    obs = {"image": rs.integers(0, 256, (2, *policy.image_shape), dtype=np.uint8), "state": ours,
+           "prompt_id": np.array([0, 1], np.int32), "embodiment_id": np.zeros(2, np.int32)}
+    key = jax.random.PRNGKey(7)
+    got = np.asarray(policy.jit_sample_fn(policy.params, obs, key))  # the compiled B=2 program
+    # reference: the same compiled program with identity de-normalisation (params are arguments), then the
+    # data pipeline's own inverse transform (cache_text's exactness is tested in tests/models)
+    ident = {**policy.params, "action_scale": np.ones_like(policy.params["action_scale"]),
+             "action_offset": np.zeros_like(policy.params["action_offset"])}
+    norm = policy.jit_sample_fn(ident, obs, key)
+    spec = transforms.get_embodiment("g1_sim")
+    want = spec.unnormalize_actions(np.asarray(norm), stats)
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+    assert not np.allclose(got[..., 64:], np.asarray(norm)[..., 64:])  # the gripper stats did act
+
+
+def test_sample_fn_jits_and_vmaps(policy):
+    """vmap over a leading env-group axis of the simulator's raw-proprio entry point (sample_fn_raw ->
+    sample_fn) == per-group calls of the compiled sample_fn on host-normalised states."""
+    rs = np.random.default_rng(5)
+    n, b = 2, 1
+    raw = np.stack([[_raw_state(rs)] for _ in range(n)])  # (n, b, 35)
+    obs = {"image": rs.integers(0, 256, (n, b, *policy.image_shape), dtype=np.uint8), "state": raw,
+           "prompt_id": np.array([[0], [1]], np.int32)}
+    keys = jax.random.split(jax.random.PRNGKey(0), n)
+    vm = jax.jit(jax.vmap(policy.sample_fn_raw, in_axes=(None, 0, 0)))(policy.params, obs, keys)
+    assert vm.shape == (n, b, 16, 66)
+    for i in range(n):
+        one = {"image": obs["image"][i], "state": np.stack([policy.state_fn(r) for r in raw[i]]),
+               "prompt_id": obs["prompt_id"][i], "embodiment_id": np.zeros(b, np.int32)}
+        ref = policy.jit_sample_fn(policy.params, one, keys[i])  # the compiled B=1 program of infer
+        np.testing.assert_allclose(np.asarray(vm[i]), np.asarray(ref), rtol=1e-4, atol=1e-4)
+    assert not np.allclose(np.asarray(vm[0]), np.asarray(vm[1]))  # different prompt/noise -> different chunk
