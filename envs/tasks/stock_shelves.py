@@ -19,9 +19,9 @@ from envs.tasks import props
 from envs.tasks.base import Task, body_id, free_qpos_adr, mocap_id, register_task
 
 SHELF_HALF = (0.15, 0.32)  # board half extents
-UPPER_H = 0.88
+UPPER_H = 0.82
 LOWER_H = 0.50
-SHELF_TOP = 1.25
+SHELF_TOP = 1.15
 DRINK_R, DRINK_HALF = 0.027, 0.045  # capsule radius / half-length (height 0.144)
 VEG_HALF = (0.03, 0.03, 0.03)
 TABLE_HALF = (0.16, 0.2)
