@@ -119,3 +119,65 @@ def test_ablation_presets_registered():
     b = configs.get_config("cosmos2b_wo_stage1")
     assert b.train.init_from == "" and b.model == configs.cosmos2b().model
     assert np.isclose(b.train.video_lr, 1e-5)
+
+
+class _LinearWAM:
+    """A deterministic stand-in with MotionWAM's param groups and loss signature, to test the step's
+    gradient accumulation and EMA machinery in-process (the system tests use the real MotionWAM)."""
+
+    def __new__(cls):
+        import flax.linen as nn
+
+        class M(nn.Module):
+            def setup(self):
+                self.video = nn.Dense(8, name="video")
+                self.motion = nn.Dense(66, name="motion")
+                self.vae = nn.Dense(8, name="vae")
+                self.text = nn.Embed(256, 8, name="text")
+
+            def init_all(self, rng, batch, rows):
+                return self.init(rng, batch, rows, 2, rng, 1, method=M.loss)
+
+            def loss(self, batch, rows, stage, rng, repeats=1, deterministic=False):
+                x = batch["frames"].astype(jnp.float32).mean(axis=(1, 2, 3))  # (B, 3)
+                z = jax.lax.stop_gradient(self.vae(jnp.pad(x, ((0, 0), (0, 5)))))
+                h = jnp.tanh(self.video(z + self.text(rows[:, 0])))
+                a = self.motion(h)
+                per = ((a - batch["actions"].mean(1)) ** 2).mean(-1) + (h ** 2).mean(-1)
+                return per.mean(), {"h": jnp.abs(h).mean()}
+
+        return M()
+
+
+def test_grad_accumulation_and_ema_match_the_full_batch_step():
+    import dataclasses
+
+    from wam_jax.train.loop import Trainer, example_batch, select_batch
+
+    cfg = configs.tiny()
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, wam=dataclasses.replace(cfg.model.wam,
+                                                                                             image_size=16)))
+    mesh = sharding.make_mesh(configs.MeshConfig(data=1, fsdp=1), jax.devices()[:1])
+    table = jnp.zeros((3, cfg.model.text.max_tokens), jnp.int32)
+    batch = {k: jnp.asarray(v) for k, v in select_batch(example_batch(cfg, 4, 2), 2).items()}
+    out = {}
+    for accum, ema in ((1, 0.0), (2, 0.9)):  # EMA does not change the params, so one run checks both
+        c = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, grad_accum=accum, ema_decay=ema))
+        tr = Trainer(c, 2, mesh, jax.ShapeDtypeStruct(table.shape, table.dtype), model=_LinearWAM())
+        st = tr.init(jax.random.PRNGKey(0))
+        p0 = jax.tree.map(np.asarray, st.params)
+        for s in range(3):
+            st, m = tr.jitted(batch)(st, batch, jax.random.PRNGKey(s), table)
+        out[(accum, ema)] = (st, m, p0)
+    (s1, m1, p0), (s2, m2, _) = out[(1, 0.0)], out[(2, 0.9)]
+    s3 = s2
+    assert float(m1["loss"]) == pytest.approx(float(m2["loss"]), rel=1e-5)
+    for a, b in zip(jax.tree.leaves(s1.params), jax.tree.leaves(s2.params), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(s1.params["vae"]["kernel"]), p0["vae"]["kernel"])  # frozen
+    assert not np.array_equal(np.asarray(s1.params["video"]["kernel"]), p0["video"]["kernel"])
+    assert s1.ema == {} and set(s3.ema) == {"video", "motion"}
+    # EMA after 3 steps: 0.9^3 p0 + sum of (0.1 * 0.9^k) p_k  -> strictly between p0 and p3
+    e, p3, q0 = (np.asarray(s3.ema["video"]["kernel"]), np.asarray(s3.params["video"]["kernel"]),
+                 p0["video"]["kernel"])
+    assert np.abs(e - q0).max() < np.abs(p3 - q0).max() and not np.array_equal(e, q0)
