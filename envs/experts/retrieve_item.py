@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from envs.experts import common
 from envs.experts import wholebody as wb
 from envs.tasks.retrieve_item import BAG_HALF, CAB_HALF, DRAWER_IN, DRAWER_Z
 
@@ -17,8 +16,8 @@ HAND = (0.44, -0.15)
 PUSH_REACH = 0.40  # heading-frame x of the hand when the drawer is shut
 
 
-def policy(params, obs, rng, horizon: int = common.HORIZON):
-    del rng
+def plan(obs) -> wb.Plan:
+    """The whole-body targets of one query (a pure function of the observation)."""
     pr = obs["privileged"]
     bag, table, cab = pr["bag_pos"], pr["table_pos"], pr["cabinet_pos"]
     held = wb.holding(obs, SIDE, bag)
@@ -54,4 +53,8 @@ def policy(params, obs, rng, horizon: int = common.HORIZON):
     push = wb.select(walking, wb.standing(vx, vy, wz), push)
 
     plan = wb.select(pr["bag_on_table"] & ~held, push, wb.select(held, place, pick))
-    return wb.chunk(params, obs, plan, horizon)
+    return plan
+
+
+policy = wb.token_policy(plan)  # (params, obs, rng) -> (16, 66) motion tokens + grippers
+hierarchical_policy = wb.hierarchical_policy(plan)  # -> (16, 25) upper joints + base command + grippers

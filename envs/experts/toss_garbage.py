@@ -7,15 +7,14 @@ gripper opening; every reference frame goes through the tokenizer encoder (envs/
 
 from __future__ import annotations
 
-from envs.experts import common
 from envs.experts import wholebody as wb
 
 SIDE = "right"
 HAND = (0.40, -0.15)  # object in the heading frame when grasping / dropping with the right hand
 
 
-def policy(params, obs, rng, horizon: int = common.HORIZON):
-    del rng
+def plan(obs) -> wb.Plan:
+    """The whole-body targets of one query (a pure function of the observation)."""
     pr = obs["privileged"]
     g, can = pr["garbage_pos"], pr["can_pos"]
     held = wb.holding(obs, SIDE, g)
@@ -23,4 +22,8 @@ def policy(params, obs, rng, horizon: int = common.HORIZON):
     yaw_c = wb.facing(obs, can[:2], 0.35)
     drop = can.at[2].set(pr["can_rim"] + 0.16)
     place = wb.carry(obs, SIDE, drop, wb.spot_for(can[:2], yaw_c, HAND), yaw_c, release_xy=0.07, release_z=0.1)
-    return wb.chunk(params, obs, wb.select(held, place, pick), horizon)
+    return wb.select(held, place, pick)
+
+
+policy = wb.token_policy(plan)  # (params, obs, rng) -> (16, 66) motion tokens + grippers
+hierarchical_policy = wb.hierarchical_policy(plan)  # -> (16, 25) upper joints + base command + grippers

@@ -352,3 +352,34 @@ def facing(obs, p_xy, offset_yaw=0.0):
     """Yaw that faces the world point ``p_xy`` from the current pelvis position (plus an offset)."""
     d = p_xy - obs["root"][:2]
     return jnp.arctan2(d[1], d[0]) + offset_yaw
+
+
+# ------------------------------------------------------------------------------------- interfaces
+def token_policy(plan_fn):
+    """``plan_fn(obs) -> Plan`` -> a policy ``(params, obs, rng) -> (H, 66)`` through the tokenizer encoder
+    (``params`` = tokenizer params): the unified motion-token interface."""
+
+    def policy(params, obs, rng, horizon: int = common.HORIZON):
+        del rng
+        return chunk(params, obs, plan_fn(obs), horizon)
+
+    return policy
+
+
+def hierarchical_chunk(obs, plan: Plan, horizon: int = common.HORIZON):
+    """The same plan in the hierarchical interface (envs/controller.hierarchical_targets): (H, 25) =
+    waist 3 + arms 14 | base command (vx, vy, wz, height, roll, pitch) | grippers 2. The legs are left to
+    the gait generator, so foot placement for a task cannot be expressed."""
+    frames = plan_frames(obs, plan, horizon)[:horizon]
+    grip = jnp.tile(jnp.clip(plan.grip, 0.0, 1.0)[None], (horizon, 1))
+    return jnp.concatenate([frames[:, 6 + 12:], frames[:, :6], grip], axis=-1)
+
+
+def hierarchical_policy(plan_fn):
+    """``plan_fn(obs) -> Plan`` -> a policy ``(params, obs, rng) -> (H, 25)`` (params unused)."""
+
+    def policy(params, obs, rng, horizon: int = common.HORIZON):
+        del params, rng
+        return hierarchical_chunk(obs, plan_fn(obs), horizon)
+
+    return policy
