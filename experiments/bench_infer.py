@@ -47,6 +47,7 @@ class BenchArgs:
     torch_ref: bool = True  # run the PyTorch/diffusers reference pipeline
     torch_compile: bool = True  # also time the torch.compile'd reference (GPU only)
     iterative_steps: int = 0  # >1: also time a chunk with wam.future_flow_steps = this (Cosmos-Policy-like)
+    torch_compile_deadline_s: float = 300.0  # skip torch.compile when the run is older than this
 
 
 def _stats(ms: list[float]) -> dict:
@@ -68,16 +69,58 @@ def _time(fn, args, iters: int, warmup: int, sync) -> dict:
 
 
 def _flops(jitted, *args) -> float | None:
+    """XLA's FLOP count of the lowered (not recompiled) computation; None when unavailable."""
     try:
-        ca = jitted.lower(*args).compile().cost_analysis()
+        ca = jitted.lower(*args).cost_analysis()
         ca = ca[0] if isinstance(ca, list | tuple) else ca
         return float(ca.get("flops")) if ca and ca.get("flops") is not None else None
     except Exception:  # noqa: BLE001 - cost analysis is optional information
         return None
 
 
+def _one_frame_conv_fastpath():
+    """Experiment (not library code): a CausalConv3d that, on a one-frame clip, convolves with the last
+    temporal tap only; the other taps only ever see the causal zero padding, so the result is identical
+    and the VAE's first-frame FLOPs drop ~3x. Returns (install, restore) callables."""
+    import flax.linen as nn
+    import jax
+
+    from wam_jax.models import vae as vae_mod
+    from wam_jax.nn.axes import dense_init, logical_param
+
+    orig = vae_mod.CausalConv3d
+
+    class OneFrameCausalConv3d(orig):
+        @nn.compact
+        def __call__(self, x):
+            kt, kh, kw = self.kernel
+            w = logical_param(self, "kernel", dense_init(), (kt, kh, kw, x.shape[-1], self.features),
+                              (None, None, None, "conv_in", "conv_out"))
+            b = logical_param(self, "bias", nn.initializers.zeros, (self.features,), ("conv_out",))
+            tpad = kt - 1
+            if self.causal_pad and x.shape[1] == 1 and self.stride[0] == 1 and kt > 1:
+                w, tpad = w[kt - 1:], 0
+            pad = [(tpad, 0), (kh // 2, kh // 2), (kw // 2, kw // 2)] if self.causal_pad else [(0, 0)] * 3
+            y = jax.lax.conv_general_dilated(
+                x.astype(self.dtype), w.astype(self.dtype), window_strides=self.stride, padding=pad,
+                dimension_numbers=("NDHWC", "DHWIO", "NDHWC"), preferred_element_type=self.dtype)
+            return y + b.astype(self.dtype)
+
+    def install():
+        vae_mod.CausalConv3d = OneFrameCausalConv3d
+
+    def restore():
+        vae_mod.CausalConv3d = orig
+
+    return install, restore
+
+
 # ------------------------------------------------------------------------------------------ JAX
-def bench_jax(cfg, args: BenchArgs) -> dict:
+def _log(msg: str) -> None:
+    print(f"[bench_infer {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
     import jax
     import jax.numpy as jnp
 
@@ -110,7 +153,9 @@ def bench_jax(cfg, args: BenchArgs) -> dict:
     batch = jax.tree.map(jnp.asarray, dummy_batch(m, B, stage=2))
     params = random_init(model, jax.random.PRNGKey(args.seed), batch, rows, dt)
     jax.block_until_ready(params)
-    res: dict = {"param_init_s": time.perf_counter() - t0}
+    res: dict = partial if partial is not None else {}
+    res["param_init_s"] = time.perf_counter() - t0
+    _log(f"random params on device in {res['param_init_s']:.1f} s")
     n_params = sum(x.size for x in jax.tree.leaves(params))
     res["params_total"] = int(n_params)
 
@@ -160,6 +205,22 @@ def bench_jax(cfg, args: BenchArgs) -> dict:
     chunk_s = sync(f_chunk_c(s_params, frame, state, ctx, eid, key))
     res["serving_max_abs_diff"] = float(jnp.max(jnp.abs(chunk_s.astype(jnp.float32) - chunk.astype(jnp.float32))))
     stages["chunk_serving"] = (f_chunk_c, (s_params, frame, state, ctx, eid, key))
+    pre_flops: dict = {}
+    # experiment: the one-frame VAE fast path (a proposed CausalConv3d change), traced while installed
+    try:
+        install, restore = _one_frame_conv_fastpath()
+        install()
+        try:
+            f_vae_fast = jax.jit(app(lambda mod, f: mod.encode_frames(f[:, None])))
+            cond_fast = sync(f_vae_fast(params, frame))
+            pre_flops["vae_encode_one_frame_fastpath"] = _flops(f_vae_fast, params, frame)  # patched trace
+        finally:
+            restore()
+        res["vae_fastpath_max_abs_diff"] = float(jnp.max(jnp.abs(cond_fast.astype(jnp.float32)
+                                                                  - cond.astype(jnp.float32))))
+        stages["vae_encode_one_frame_fastpath"] = (f_vae_fast, (params, frame))
+    except Exception as e:  # noqa: BLE001 - an experiment; report and go on
+        res["vae_fastpath_error"] = f"{type(e).__name__}: {e}"
     if args.iterative_steps > 1:
         it_model = MotionWAM(dataclasses.replace(m, wam=dataclasses.replace(m.wam, future_flow_steps=args.iterative_steps)))
         f_it = jax.jit(lambda p, *a: it_model.apply({"params": p}, *a, method=MotionWAM.sample_actions))
@@ -168,11 +229,14 @@ def bench_jax(cfg, args: BenchArgs) -> dict:
         compile_s[f"chunk_iterative_{args.iterative_steps}"] = time.perf_counter() - t
         stages[f"chunk_iterative_{args.iterative_steps}"] = (f_it, (params, frame, state, rows, eid, key))
     res["compile_s"] = compile_s
+    _log(f"compiled: {compile_s}")
 
     timing, flops = {}, {}
+    res["timing"], res["xla_flops"] = timing, flops
     for name, (fn, a) in stages.items():
         timing[name] = _time(fn, a, args.iters, args.warmup, sync)
-        fl = _flops(fn, *a)
+        _log(f"jax/{name}: median {timing[name]['median_ms']:.3f} ms")
+        fl = pre_flops[name] if name in pre_flops else _flops(fn, *a)
         if fl:
             flops[name] = fl
             timing[name]["tflop_per_s"] = fl / (timing[name]["median_ms"] * 1e-3) / 1e12
@@ -345,10 +409,12 @@ def bench_torch(cfg, args: BenchArgs, deadline: float) -> dict:
         res["shapes"] = {"cond_latent": list(cond.shape), "features": list(feats.shape)}
         fns = {"vae_encode": (encode, (frame,)), "video_hooked": (video, (cond,)), "motion_4steps": (motion, (feats,)),
                "chunk": (chunk, (frame,))}
+        iters = min(args.iters, 20)  # eager torch is slow; its spread is small next to the JAX/torch gap
         for name, (fn, a) in fns.items():
-            timing[f"eager/{name}"] = _time(fn, a, args.iters, args.warmup, sync)
+            timing[f"eager/{name}"] = _time(fn, a, iters, min(args.warmup, 3), sync)
+            _log(f"torch/eager/{name}: median {timing[f'eager/{name}']['median_ms']:.3f} ms")
         if args.torch_compile and dev == "cuda":
-            for name, fn_src in (("video_hooked", video), ("motion_4steps", motion), ("chunk", chunk)):
+            for name, fn_src in (("chunk", chunk),):  # one compile of the whole chunk (compile time is device time)
                 if time.perf_counter() > deadline:
                     timing[f"compile/{name}"] = {"skipped": "time budget"}
                     continue
@@ -359,7 +425,7 @@ def bench_torch(cfg, args: BenchArgs, deadline: float) -> dict:
                     for _ in range(2):
                         sync(fn(*a))
                     cs = time.perf_counter() - t
-                    timing[f"compile/{name}"] = {**_time(fn, a, args.iters, args.warmup, sync), "compile_s": cs}
+                    timing[f"compile/{name}"] = {**_time(fn, a, iters, 3, sync), "compile_s": cs}
                 except Exception as e:  # noqa: BLE001 - report the failure, keep the eager numbers
                     timing[f"compile/{name}"] = {"error": f"{type(e).__name__}: {str(e)[:300]}"}
     res["timing"] = timing
@@ -388,7 +454,8 @@ def _print(res: dict) -> None:
 def run(cfg, args: BenchArgs) -> dict:
     import jax
 
-    deadline = time.perf_counter() + float(os.environ.get("WAM_BENCH_TORCH_BUDGET_S", "400"))
+    # torch.compile is skipped once this many seconds have passed since the start (compile = device time)
+    deadline = time.perf_counter() + args.torch_compile_deadline_s
     res: dict = {"config": cfg.name, "device": str(jax.devices()[0].device_kind), "backend": jax.default_backend(),
                  "jax": jax.__version__, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
                  "batch": args.batch, "compute_dtype": cfg.model.compute_dtype, "command": " ".join(sys.argv)}
@@ -399,7 +466,26 @@ def run(cfg, args: BenchArgs) -> dict:
             with open(args.out, "w") as f:
                 json.dump(res, f, indent=2)
 
-    res["jax"] = bench_jax(cfg, args)
+    import signal
+
+    def on_term(signum, frame):  # `timeout` sends SIGTERM: keep what was measured so far
+        res["terminated"] = f"signal {signum} before the run finished"
+        dump()
+        sys.exit(124)
+
+    signal.signal(signal.SIGTERM, on_term)
+    try:
+        res["jax"] = {}
+        bench_jax(cfg, args, res["jax"])
+    except Exception as e:  # noqa: BLE001 - retry once with portable attention, and say so
+        if cfg.model.video.attention == "xla":
+            raise
+        res["jax_error"] = f"attention={cfg.model.video.attention!r}: {type(e).__name__}: {str(e)[:1500]}"
+        print(res["jax_error"], flush=True)
+        video = dataclasses.replace(cfg.model.video, attention="xla")
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, video=video))
+        res["jax"] = bench_jax(cfg, args)
+        res["jax"]["attention_fallback"] = "xla"
     dump()
     if args.torch_ref:
         try:

@@ -355,7 +355,7 @@ def cache_text(cfg: ModelConfig, params: dict, prompt_rows: Array) -> tuple[Mode
 def random_init(model: MotionWAM, rng: Array, batch: dict, prompt_rows: Array | None = None,
                 dtype: Any = jnp.float32) -> dict:
     """Fast random params of ``model`` (tests, benchmarks): shapes from ``jax.eval_shape`` of
-    :meth:`MotionWAM.init_all`, values from one jitted normal draw sliced into the leaves (no model compile).
+    :meth:`MotionWAM.init_all`, values from a host-side normal pool put on the device leaf by leaf (nothing is compiled).
 
     Kernels/tables ~ N(0, 1/fan_in) (fan-in excludes the scan ``layers`` axis and the embodiment-slot
     axis) in ``dtype``; norm scales 1; biases 0. Not the training init (use ``init_all`` for that).
@@ -368,7 +368,7 @@ def random_init(model: MotionWAM, rng: Array, batch: dict, prompt_rows: Array | 
     shapes = nn.unbox(jax.eval_shape(lambda k, r: model.init_all(k, batch, r), rng, rows_spec))["params"]
     leaves, treedef = jax.tree_util.tree_flatten_with_path(shapes)
 
-    kinds = []  # (kind, std) per leaf; one normal draw over all random leaves keeps the compile tiny
+    kinds = []  # (kind, std) per leaf
     for path, s in leaves:
         name = jax.tree_util.keystr(path)
         if "norm" in name.lower() and not name.endswith("['kernel']"):
@@ -379,22 +379,22 @@ def random_init(model: MotionWAM, rng: Array, batch: dict, prompt_rows: Array | 
             kinds.append(("normal", 1.0 / math.sqrt(fan_in)))
         else:
             kinds.append(("zeros", 0.0))
-    total = sum(math.prod(s.shape) for (_, s), (k, _) in zip(leaves, kinds, strict=True) if k == "normal")
-
-    @jax.jit
-    def make(key):
-        z = jax.random.normal(key, (total,), jnp.float32)
-        out, off = [], 0
-        for (_, s), (kind, std) in zip(leaves, kinds, strict=True):
-            if kind == "normal":
-                n = math.prod(s.shape)
-                out.append((z[off:off + n].reshape(s.shape) * std).astype(dtype))
-                off += n
-            else:
-                out.append((jnp.ones if kind == "ones" else jnp.zeros)(s.shape, s.dtype))
-        return jax.tree_util.tree_unflatten(treedef, out)
-
-    params = make(rng)
+    # Values: slices of one host-side N(0, 1) pool (rotated per leaf) -> device_put. No XLA compile at
+    # all (a jitted generator compiled for minutes at full size; one per shape is ~55 compiles).
+    raw = jax.random.key_data(rng) if jnp.issubdtype(rng.dtype, jax.dtypes.prng_key) else rng
+    rs = np.random.default_rng(np.asarray(raw).astype(np.uint64).tolist())
+    pool = rs.standard_normal(1 << 22, dtype=np.float32)
+    np_dtype = np.dtype(jnp.dtype(dtype))
+    out = []
+    for (_, s), (kind, std) in zip(leaves, kinds, strict=True):
+        if kind == "normal":
+            n = math.prod(s.shape)
+            rot = np.roll(pool, int(rs.integers(0, pool.size)))
+            vals = np.resize(rot, n).reshape(s.shape) * np.float32(std)
+            out.append(jax.device_put(vals.astype(np_dtype)))
+        else:
+            out.append(jax.device_put((np.ones if kind == "ones" else np.zeros)(s.shape, np.dtype(s.dtype))))
+    params = jax.tree_util.tree_unflatten(treedef, out)
     return ensure_param_keys({"params": params})["params"]
 
 
