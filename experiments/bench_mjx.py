@@ -83,7 +83,16 @@ def bench_mjx(n_envs: int, n_steps: int, exec_steps: int, render_size: int) -> d
     env = Env("kick_soccer")
     params = tok.load()
     renderer = Renderer.create(env.sim.model, render_size, render_size) if render_size else None
-    run = make_rollout(expert.policy, "kick_soccer", n_envs, n_steps, exec_steps, env=env, renderer=renderer,
+
+    def policy(p, obs, rng):
+        # the expert reads privileged state, not pixels: make the chunk depend on the image so XLA cannot
+        # drop the rendering as dead code (a vision policy consumes it the same way)
+        chunk = expert.policy(p, obs, rng)
+        if "image" in obs:
+            chunk = chunk + 0.0 * obs["image"].astype(chunk.dtype).mean()
+        return chunk
+
+    run = make_rollout(policy, "kick_soccer", n_envs, n_steps, exec_steps, env=env, renderer=renderer,
                        micro_batch=min(n_envs, 4096))
     t0 = time.perf_counter()
     jax.block_until_ready(run(params, jax.random.PRNGKey(0)))
@@ -98,6 +107,27 @@ def bench_mjx(n_envs: int, n_steps: int, exec_steps: int, render_size: int) -> d
     if render_size:
         res["frames_per_s"] = n_envs * queries / wall
     return res
+
+
+def bench_sonic_decoder(n_envs: int, iters: int = 20) -> dict:
+    """SONIC-shaped decoder MLP (994 -> ... -> 29, ~10 M params, random weights) at 50 Hz x n_envs."""
+    import jax
+    import jax.numpy as jnp
+
+    from envs import controller as ctl
+
+    params = ctl.sonic_init(0)
+    f = jax.jit(ctl.sonic_apply)
+    tok = jnp.zeros((n_envs, 64))
+    hist = jnp.zeros((n_envs, ctl.SONIC_HIST, ctl.SONIC_PROPRIO))
+    jax.block_until_ready(f(params, tok, hist))
+    t0 = time.perf_counter()
+    for _ in range(iters):
+        out = f(params, tok, hist)
+    jax.block_until_ready(out)
+    dt = (time.perf_counter() - t0) / iters
+    n_params = sum(w.size + b.size for w, b in params)
+    return {"n_envs": n_envs, "params": int(n_params), "ms_per_call": dt * 1e3, "decodes_per_s": n_envs / dt}
 
 
 def main(argv=None):
@@ -138,6 +168,11 @@ def main(argv=None):
                 r = {"n_envs": n, "render": size, "error": f"{type(e).__name__}: {str(e)[:300]}"}
             print(json.dumps(r), flush=True)
             rows.append(r)
+    try:
+        sonic = bench_sonic_decoder(max(sizes) if sizes else 1024)
+    except Exception as e:  # noqa: BLE001
+        sonic = {"error": f"{type(e).__name__}: {str(e)[:200]}"}
+    print(json.dumps({"sonic_decoder": sonic}), flush=True)
     cpu = None
     if not a.skip_cpu:
         procs = os.cpu_count() or 1
@@ -158,7 +193,7 @@ def main(argv=None):
               f"{cpu['physics_steps_per_s']:.0f} | - | - | 1.0 |")
     os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
     with open(a.out, "w") as f:
-        json.dump({"info": info, "mjx": rows, "cpu": cpu}, f, indent=2)
+        json.dump({"info": info, "mjx": rows, "cpu": cpu, "sonic_decoder": sonic}, f, indent=2)
     print(f"wrote {a.out}", flush=True)
 
 
