@@ -75,7 +75,8 @@ def register() -> object | None:
     if build is not None:
         spec = build(name=NAME, slot=SLOT, state_column=STATE_COLUMN, action_column=ACTION_COLUMN,
                      state_parts=STATE_PARTS, action_parts=ACTION_PARTS, state_dim=STATE_DIM,
-                     action_dim=ACTION_DIM)
+                     action_dim=ACTION_DIM, video_key=IMAGE_COLUMN,
+                     description="simulated Unitree G1, 29 DoF + 2 parallel grippers (envs/g1_spec.py)")
         transforms.register_embodiment(spec)
         _SPEC_CACHE = spec
         return spec
