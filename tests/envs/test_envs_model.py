@@ -59,3 +59,11 @@ def test_g1_spec_layout():
     assert s.shape == (64,) and np.allclose(s[29:58], 1.0)
     with pytest.raises(ValueError, match="35"):
         g1_spec.state_to_model(np.zeros(34))
+
+
+def test_data_registry_uses_this_spec():
+    from wam_jax.data import transforms
+
+    spec = transforms.get_embodiment("g1_sim")
+    assert not transforms.is_provisional("g1_sim") and spec.slot == g1_spec.SLOT
+    assert [p.norm for p in spec.state] == [p[2] for p in g1_spec.STATE_PARTS]
