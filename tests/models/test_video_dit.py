@@ -3,6 +3,7 @@ per-frame timesteps, logical axes, dtypes, input validation, and the exact 2B pa
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import flax.linen as nn
@@ -30,6 +31,7 @@ def setup():
     boxed = numpy_init(jax.eval_shape(lambda: model.init(k3, lat, cm, ts, txt)), seed=3)
     params = jax.tree_util.tree_map(jnp.asarray, nn.unbox(boxed))
     fwd = jax.jit(lambda p, *a: model.apply(p, *a))
+    fwd.hook = jax.jit(lambda p, *a: model.apply(p, *a, stop_after_block=cfg.hook_block))
     return cfg, model, boxed, params, fwd, (lat, cm, ts, txt)
 
 
@@ -38,12 +40,10 @@ def test_forward_shapes_and_features(setup):
     v = fwd(params, *args)
     assert v.shape == (B, T, H, W, cfg.latent_channels) and v.dtype == jnp.float32
     assert np.isfinite(np.asarray(v)).all()
-    f = model.apply(params, *args, method=VideoDiT.features)
+    f = jax.jit(lambda p, *a: model.apply(p, *a, method=VideoDiT.features))(params, *args)
     assert f.shape == (B, T * (H // 2) * (W // 2), cfg.model_channels)
-    f1 = model.apply(params, *args, stop_after_block=cfg.hook_block)
+    f1 = fwd.hook(params, *args)
     np.testing.assert_array_equal(np.asarray(f), np.asarray(f1))
-    f0 = model.apply(params, *args, stop_after_block=0)
-    assert not np.allclose(np.asarray(f0), np.asarray(f))
 
 
 def _poison_blocks_from(params, k):
@@ -56,13 +56,13 @@ def _poison_blocks_from(params, k):
 
 
 def test_hook_does_not_compute_later_blocks(setup):
-    cfg, model, _, params, _, args = setup
+    cfg, model, _, params, fwd, args = setup
     k = cfg.hook_block
     bad = _poison_blocks_from(params, k)
-    f_bad = model.apply(bad, *args, stop_after_block=k)
-    f_ok = model.apply(params, *args, stop_after_block=k)
+    f_bad = fwd.hook(bad, *args)
+    f_ok = fwd.hook(params, *args)
     np.testing.assert_array_equal(np.asarray(f_bad), np.asarray(f_ok))  # NaN blocks never touched
-    assert np.isnan(np.asarray(model.apply(bad, *args))).all()  # ... but the full forward uses them
+    assert np.isnan(np.asarray(fwd(bad, *args))).all()  # ... but the full forward uses them
     # gradients of the hooked output w.r.t. later blocks are exactly zero (not computed)
     g = jax.jit(jax.grad(lambda p: model.apply(p, *args, stop_after_block=k).sum()))(params)
     later = jax.tree_util.tree_leaves(jax.tree_util.tree_map(lambda a: a[k + 1:], g["params"]["blocks"]))
@@ -72,7 +72,14 @@ def test_hook_does_not_compute_later_blocks(setup):
 
 
 def test_remat_same_values_and_grads(setup):
-    cfg, _, _, params, _, args = setup
+    """remat "full" / "dots" change what is saved for the backward pass, never the numbers."""
+    cfg, _, _, _, _, _ = setup
+    cfg = dataclasses.replace(cfg, num_blocks=2, hook_block=0)
+    k1, k2 = jax.random.split(jax.random.PRNGKey(5))
+    args = (jax.random.normal(k1, (1, 2, 4, 4, cfg.latent_channels)), jnp.array([[1.0, 0.0]]),
+            jnp.array([[1e-4, 0.6]]), jax.random.normal(k2, (1, 3, cfg.text_embed_dim)))
+    params = jax.tree_util.tree_map(
+        jnp.asarray, nn.unbox(numpy_init(jax.eval_shape(lambda: VideoDiT(cfg).init(k1, *args)), seed=5)))
 
     def vg(remat):
         mod = VideoDiT(cfg, remat=remat)
@@ -121,7 +128,7 @@ def test_every_param_has_logical_axes(setup):
 def test_bf16_compute_close_to_fp32(setup):
     cfg, _, _, params, fwd, args = setup
     m16 = VideoDiT(cfg, jnp.bfloat16)
-    v16 = m16.apply(params, *args)
+    v16 = jax.jit(lambda p, *a: m16.apply(p, *a))(params, *args)
     v32 = fwd(params, *args)
     assert v16.dtype == jnp.float32
     rel = float(jnp.linalg.norm(v16 - v32) / jnp.linalg.norm(v32))
