@@ -121,7 +121,7 @@ def evaluate_task(task_name: str, policy_kind: str, *, n_envs: int, n_steps: int
         render = jax.jit(renderer.render) if renderer else None
 
         def record(sim, state):
-            if renderer is not None and int(state.t[0]) % 2 == 0:
+            if renderer is not None and int(state.t[0]) % 4 == 0:
                 d = sim.datas[0]
                 view = View(d.cam_xpos, d.cam_xmat, d.geom_xpos, d.geom_xmat)
                 frames.append(np.asarray(render(view)[0]))
@@ -131,7 +131,7 @@ def evaluate_task(task_name: str, policy_kind: str, *, n_envs: int, n_steps: int
         state = rollout_cpu(env, policy, pparams, rng, n_envs, steps, exec_steps, record=record, progress=progress)
         succ, st, fell, nan = (np.asarray(x) for x in (state.success, state.success_t, state.fell, state.nan))
         if frames:
-            video, fps = np.stack(frames), 25
+            video, fps = np.stack(frames), 12
     else:
         raise ValueError(f"unknown backend {backend!r}; choose auto, mjx or cpu")
     if video is not None:
