@@ -78,3 +78,15 @@ def test_readme_commands_exist_in_makefile(repo_root):
 def test_ci_runs_make_test(repo_root):
     script = (repo_root / ".ci" / "run").read_text()
     assert "make test" in script and "set -e" in script
+
+
+@dataclasses.dataclass(frozen=True)
+class _ExtraArgs:
+    episodes: int = 3
+    name: str = "x"
+
+
+def test_parse_with_extra_adds_run_flags():
+    cfg, run = cli.parse_with_extra(_ExtraArgs, ["--config", "tiny", "--run.episodes", "5", "--cfg.train.seed", "3"],
+                                    print_config=False)
+    assert run == _ExtraArgs(episodes=5) and cfg.train.seed == 3 and cfg.name == "tiny"

@@ -80,10 +80,9 @@ def parse_with_extra(
 
     import dataclasses
 
-    @dataclasses.dataclass(frozen=True)
-    class _Args:
-        cfg: configs.Config
-        run: extra_cls  # type: ignore[valid-type]
+    # make_dataclass keeps real type objects (a class body would turn them into unresolvable strings
+    # under `from __future__ import annotations`).
+    _Args = dataclasses.make_dataclass("_Args", [("cfg", configs.Config), ("run", extra_cls)], frozen=True)
 
     default: Any = _Args(cfg=preset, run=extra_cls())
     desc = (description + "\n\n" if description else "") + (
