@@ -219,6 +219,37 @@ def collect_default(out_root, episodes_per_task: int = 2, image_size: int = 64, 
     return roots
 
 
+def expert_success(task: str, n: int, seed: int = 1000, exec_steps: int = 8) -> dict:
+    """Success of the task's expert over ``n`` randomised resets (keys ``split(PRNGKey(seed), n)``), no
+    rendering, all envs batched in one C MuJoCo CpuSim: the one-off measurement behind the README table."""
+    import jax
+
+    from envs.cpu_sim import CpuSim
+    from envs.env import Env
+
+    env = Env(task)
+    policy = expert_policy(task)
+    if policy is None:
+        raise KeyError(f"task {task!r} has no expert (envs/experts/{task}.py)")
+    sim = CpuSim(env, n)
+    state = sim.reset(jax.random.split(jax.random.PRNGKey(seed), n))
+    obs_fn = jax.jit(jax.vmap(env.observe))
+    pol = jax.jit(jax.vmap(policy, in_axes=(None, 0, 0)))
+    t0 = time.time()
+    chunk = None
+    for t in range(env.episode_steps):
+        if t % exec_steps == 0:
+            chunk = pol(env.controller.params, obs_fn(state), jax.random.split(jax.random.PRNGKey(t), n))
+        state = sim.step(state, chunk[:, t % exec_steps])
+        if bool(np.all(np.asarray(state.done))):
+            break
+    s = np.asarray(state.success)
+    return {"task": task, "n": n, "seed": seed, "success": int(s.sum()), "rate": float(s.mean()),
+            "fell": int(np.asarray(state.fell).sum()), "nan": int(np.asarray(state.nan).sum()),
+            "mean_t_success": float(np.asarray(state.success_t)[s].mean()) if s.any() else None,
+            "wall_s": time.time() - t0, "assist": env.controller.cfg.assist}
+
+
 @dataclasses.dataclass
 class CollectArgs:
     out: str = "data/sim"
@@ -227,13 +258,22 @@ class CollectArgs:
     seed: int = 0
     max_steps: int = 300
     tasks: tuple[str, ...] = ()  # empty = all registered tasks
+    measure: int = 0  # > 0: only measure expert success over this many seeds (from --seed) per task
 
 
-def main(argv=None) -> dict[str, Path]:
+def main(argv=None):
+    import json
+
     import tyro
 
     args = tyro.cli(CollectArgs, args=sys.argv[1:] if argv is None else argv)
     print(args)
+    if args.measure > 0:
+        res = [expert_success(t, args.measure, args.seed) for t in (args.tasks or nine_tasks())
+               if expert_policy(t) is not None]
+        for r in res:
+            print(json.dumps(r))
+        return res
     return collect_default(args.out, args.episodes_per_task, args.image_size, seed=args.seed,
                            tasks=args.tasks or None, max_steps=args.max_steps)
 
