@@ -158,8 +158,9 @@ print("PROCESS", jax.process_index(), "OF", jax.process_count(), "DEVICES", jax.
                                       env=e, cwd=repo_root, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                       text=True))
     outs = [p.communicate(timeout=1800)[0] for p in procs]
-    for p, o in zip(procs, outs, strict=True):
-        assert p.returncode == 0, o[-6000:]
+    if any(p.returncode != 0 for p in procs):  # show both: the first failure is often the other process
+        raise AssertionError("\n".join(f"--- process {i} rc={p.returncode} ---\n{o[-5000:]}"
+                                        for i, (p, o) in enumerate(zip(procs, outs, strict=True))))
     assert "PROCESS 0 OF 2 DEVICES 8" in outs[0] and "PROCESS 1 OF 2 DEVICES 8" in outs[1]
     env1 = {**env, "XLA_FLAGS": xla_flags(8)}
     ref = subprocess.run([sys.executable, "-c", textwrap.dedent(worker), str(tmp_path / "sp"), "single"], env=env1,

@@ -319,6 +319,10 @@ def run_stage(cfg: configs.Config, stage: int, *, data_factory: Callable | None 
         ck.close()
         if writer is not None:
             writer.close()
+    if jax.process_count() > 1:  # leave together: no host reaches the shutdown barrier minutes early
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices(f"wam_jax.run_stage.{stage}.end")
     return str(workdir)
 
 
