@@ -27,7 +27,7 @@ setup: $(DEPS)
 
 # Tests run on CPU only; pytest's exit 5 (no tests collected) fails the target like any other error.
 test: $(DEPS)
-	JAX_PLATFORMS=cpu $(PY) -m pytest -q tests $(ARGS)
+	JAX_PLATFORMS=cpu $(PY) -m pytest -q --durations=30 tests $(ARGS)
 
 lint: $(DEPS)
 	$(PY) -m ruff check wam_jax envs experiments tests
