@@ -24,7 +24,6 @@ import sys
 import time
 
 import wam_jax.train  # noqa: F401  (registers the ablation presets; no jax import)
-from wam_jax import configs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,21 +40,10 @@ class ScalingArgs:
     worker: int = 0  # internal: >0 = run one row on this many devices and print RESULT
 
 
-@dataclasses.dataclass(frozen=True)
-class _Args:
-    cfg: configs.Config
-    run: ScalingArgs
-
-
 def parse_args(argv):
-    import tyro
+    from wam_jax.cli import parse_with_extra
 
-    from wam_jax.cli import split_preset
-
-    name, rest = split_preset(argv, "cosmos2b")
-    a = tyro.cli(_Args, default=_Args(cfg=configs.get_config(name), run=ScalingArgs()), args=rest,
-                 description=__doc__)
-    return a.cfg, a.run
+    return parse_with_extra(ScalingArgs, argv, default_preset="cosmos2b", description=__doc__, print_config=False)
 
 
 def _gpu_count() -> int:

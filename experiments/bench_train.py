@@ -21,7 +21,6 @@ import time
 import traceback
 
 import wam_jax.train  # noqa: F401  (registers the ablation presets; no jax import)
-from wam_jax import configs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,21 +37,10 @@ class BenchArgs:
     out: str = "runs/bench_train.json"
 
 
-@dataclasses.dataclass(frozen=True)
-class _Args:
-    cfg: configs.Config
-    run: BenchArgs
-
-
 def parse_args(argv):
-    import tyro
+    from wam_jax.cli import parse_with_extra
 
-    from wam_jax.cli import split_preset
-
-    name, rest = split_preset(argv, "cosmos2b")
-    a = tyro.cli(_Args, default=_Args(cfg=configs.get_config(name), run=BenchArgs()), args=rest,
-                 description=__doc__)
-    return a.cfg, a.run
+    return parse_with_extra(BenchArgs, argv, default_preset="cosmos2b", description=__doc__, print_config=False)
 
 
 def _fmt_row(r: dict) -> str:
