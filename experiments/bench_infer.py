@@ -78,43 +78,6 @@ def _flops(jitted, *args) -> float | None:
         return None
 
 
-def _one_frame_conv_fastpath():
-    """Experiment (not library code): a CausalConv3d that, on a one-frame clip, convolves with the last
-    temporal tap only; the other taps only ever see the causal zero padding, so the result is identical
-    and the VAE's first-frame FLOPs drop ~3x. Returns (install, restore) callables."""
-    import flax.linen as nn
-    import jax
-
-    from wam_jax.models import vae as vae_mod
-    from wam_jax.nn.axes import dense_init, logical_param
-
-    orig = vae_mod.CausalConv3d
-
-    class OneFrameCausalConv3d(orig):
-        @nn.compact
-        def __call__(self, x):
-            kt, kh, kw = self.kernel
-            w = logical_param(self, "kernel", dense_init(), (kt, kh, kw, x.shape[-1], self.features),
-                              (None, None, None, "conv_in", "conv_out"))
-            b = logical_param(self, "bias", nn.initializers.zeros, (self.features,), ("conv_out",))
-            tpad = kt - 1
-            if self.causal_pad and x.shape[1] == 1 and self.stride[0] == 1 and kt > 1:
-                w, tpad = w[kt - 1:], 0
-            pad = [(tpad, 0), (kh // 2, kh // 2), (kw // 2, kw // 2)] if self.causal_pad else [(0, 0)] * 3
-            y = jax.lax.conv_general_dilated(
-                x.astype(self.dtype), w.astype(self.dtype), window_strides=self.stride, padding=pad,
-                dimension_numbers=("NDHWC", "DHWIO", "NDHWC"), preferred_element_type=self.dtype)
-            return y + b.astype(self.dtype)
-
-    def install():
-        vae_mod.CausalConv3d = OneFrameCausalConv3d
-
-    def restore():
-        vae_mod.CausalConv3d = orig
-
-    return install, restore
-
-
 # ------------------------------------------------------------------------------------------ JAX
 def _log(msg: str) -> None:
     print(f"[bench_infer {time.strftime('%H:%M:%S')}] {msg}", flush=True)
@@ -205,22 +168,6 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
     chunk_s = sync(f_chunk_c(s_params, frame, state, ctx, eid, key))
     res["serving_max_abs_diff"] = float(jnp.max(jnp.abs(chunk_s.astype(jnp.float32) - chunk.astype(jnp.float32))))
     stages["chunk_serving"] = (f_chunk_c, (s_params, frame, state, ctx, eid, key))
-    pre_flops: dict = {}
-    # experiment: the one-frame VAE fast path (a proposed CausalConv3d change), traced while installed
-    try:
-        install, restore = _one_frame_conv_fastpath()
-        install()
-        try:
-            f_vae_fast = jax.jit(app(lambda mod, f: mod.encode_frames(f[:, None])))
-            cond_fast = sync(f_vae_fast(params, frame))
-            pre_flops["vae_encode_one_frame_fastpath"] = _flops(f_vae_fast, params, frame)  # patched trace
-        finally:
-            restore()
-        res["vae_fastpath_max_abs_diff"] = float(jnp.max(jnp.abs(cond_fast.astype(jnp.float32)
-                                                                  - cond.astype(jnp.float32))))
-        stages["vae_encode_one_frame_fastpath"] = (f_vae_fast, (params, frame))
-    except Exception as e:  # noqa: BLE001 - an experiment; report and go on
-        res["vae_fastpath_error"] = f"{type(e).__name__}: {e}"
     if args.iterative_steps > 1:
         it_model = MotionWAM(dataclasses.replace(m, wam=dataclasses.replace(m.wam, future_flow_steps=args.iterative_steps)))
         f_it = jax.jit(lambda p, *a: it_model.apply({"params": p}, *a, method=MotionWAM.sample_actions))
@@ -236,7 +183,7 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
     for name, (fn, a) in stages.items():
         timing[name] = _time(fn, a, args.iters, args.warmup, sync)
         _log(f"jax/{name}: median {timing[name]['median_ms']:.3f} ms")
-        fl = pre_flops[name] if name in pre_flops else _flops(fn, *a)
+        fl = _flops(fn, *a)
         if fl:
             flops[name] = fl
             timing[name]["tflop_per_s"] = fl / (timing[name]["median_ms"] * 1e-3) / 1e12

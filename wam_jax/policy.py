@@ -180,6 +180,10 @@ class Policy:
         model_cfg = cfg.model
         if cache_text:
             model_cfg, tree, prompt_rows = wam.cache_text(cfg.model, tree, jnp.asarray(prompt_rows))
+        if model_cfg.wam.future_flow_steps == 1:
+            # the one-pass regime never runs Video-DiT blocks after the hook: keep blocks 0..hook_block
+            # only (exact; less memory, and no per-call slice of the stacked block params)
+            tree = wam.truncate_video_blocks(model_cfg, tree)
         if weights_dtype == "compute":
             tree = wam.inference_params(tree, jnp.dtype(cfg.model.compute_dtype))
         elif weights_dtype is not None:

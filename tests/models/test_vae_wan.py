@@ -93,3 +93,25 @@ def test_bf16_runs(vae):
     z32 = enc(params, video[:, :1])
     rel = float(jnp.linalg.norm(z16 - z32) / jnp.linalg.norm(z32))
     assert z16.dtype == jnp.float32 and rel < 5e-2, rel
+
+
+def test_one_frame_conv_fast_path_equals_padded_3d_conv():
+    """CausalConv3d on a one-frame clip takes the 2D last-tap path; it must equal the causal 3D conv
+    (zero front padding) computed explicitly, for odd spatial kernels and spatial strides."""
+    from wam_jax.models.vae import CausalConv3d
+
+    rs = np.random.default_rng(0)
+    for kernel, stride in (((3, 3, 3), (1, 1, 1)), ((3, 1, 1), (1, 1, 1)), ((1, 3, 3), (1, 2, 2))):
+        conv = CausalConv3d(features=5, kernel=kernel, stride=stride)
+        x = jnp.asarray(rs.normal(size=(2, 1, 9, 7, 4)), jnp.float32)
+        params = conv.init(jax.random.PRNGKey(0), x)
+        params = jax.tree_util.tree_map(lambda a: jnp.asarray(rs.normal(size=a.shape), jnp.float32),
+                                        nn.unbox(params))
+        fast = conv.apply(params, x)
+        kt, kh, kw = kernel
+        w, b = params["params"]["kernel"], params["params"]["bias"]
+        ref = jax.lax.conv_general_dilated(
+            x, w, window_strides=stride, padding=[(kt - 1, 0), (kh // 2, kh // 2), (kw // 2, kw // 2)],
+            dimension_numbers=("NDHWC", "DHWIO", "NDHWC"), precision="highest") + b
+        assert fast.shape == ref.shape
+        np.testing.assert_allclose(np.asarray(fast), np.asarray(ref), rtol=1e-5, atol=1e-5)

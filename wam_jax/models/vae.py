@@ -53,6 +53,16 @@ class CausalConv3d(nn.Module):
         w = logical_param(self, "kernel", dense_init(), (kt, kh, kw, x.shape[-1], self.features),
                           (None, None, None, "conv_in", "conv_out"))
         b = logical_param(self, "bias", nn.initializers.zeros, (self.features,), ("conv_out",))
+        if self.causal_pad and x.shape[1] == 1 and self.stride[0] == 1:
+            # One-frame clip (inference encodes frame 0 alone): every temporal tap but the last sees only
+            # the causal zero padding, so a 2D conv with the last tap is exact, at 1/kt of the FLOPs and
+            # on the (much better tuned) 2D conv kernels.
+            y = jax.lax.conv_general_dilated(
+                x[:, 0].astype(self.dtype), w[kt - 1].astype(self.dtype), window_strides=self.stride[1:],
+                padding=[(kh // 2, kh // 2), (kw // 2, kw // 2)], dimension_numbers=("NHWC", "HWIO", "NHWC"),
+                preferred_element_type=self.dtype,
+            )
+            return (y + b.astype(self.dtype))[:, None]
         if self.causal_pad:
             pad = [(kt - 1, 0), (kh // 2, kh // 2), (kw // 2, kw // 2)]
         else:
