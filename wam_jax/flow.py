@@ -87,16 +87,20 @@ def masked_mse(pred: Array, target: Array, mask: Array | None = None) -> Array:
 
 
 def repeat_batch(tree: Any, repeats: int) -> Any:
-    """Tile every array leaf ``repeats`` times along axis 0 (order [b0..bB-1, b0..bB-1, ...]).
+    """Repeat every array leaf ``repeats`` times along axis 0, copies adjacent (order [b0, b0, .., b1, b1, ..]).
 
     DiT4DiT's "repeated diffusion steps": the motion head sees each sample ``repeats`` times with
-    fresh noise and time per copy, while the video features are computed once.
+    fresh noise and time per copy, while the video features are computed once. Copies are adjacent (not
+    tiled [b0..bB-1, b0..bB-1, ..]) so that a batch sharded over devices stays sharded: each device
+    repeats its own samples. A tiled batch cannot be block-sharded, and the SPMD partitioner then
+    replicates the whole repeated batch (seen in the 16 x 8 stage-2 plan: all-reduces of
+    (8 x 1024, 17, 3072) activations).
     """
     if repeats < 1:
         raise ValueError(f"repeated_diffusion_steps must be >= 1, got {repeats}")
     if repeats == 1:
         return tree
-    return jax.tree.map(lambda x: jnp.tile(x, (repeats,) + (1,) * (x.ndim - 1)), tree)
+    return jax.tree.map(lambda x: jnp.repeat(x, repeats, axis=0), tree)
 
 
 # -------------------------------------------------------------------------------------- sampling

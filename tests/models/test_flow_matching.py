@@ -67,7 +67,7 @@ def test_masked_mse_global_mean():
 def test_repeat_batch_order():
     x = jnp.arange(6).reshape(3, 2)
     r = flow.repeat_batch({"a": x, "none": None}, 3)
-    np.testing.assert_array_equal(r["a"][:, 0], [0, 2, 4, 0, 2, 4, 0, 2, 4])
+    np.testing.assert_array_equal(r["a"][:, 0], [0, 0, 0, 2, 2, 2, 4, 4, 4])
     assert r["none"] is None
     with pytest.raises(ValueError, match="repeated_diffusion_steps"):
         flow.repeat_batch(x, 0)

@@ -105,9 +105,10 @@ def test_hlo_collective_parser():
   %x = f32[16]{0} add(f32[16]{0} %rs, f32[16]{0} %rs)
 """
     c = metrics.hlo_collectives(hlo)
-    assert c["all-gather"] == {"count": 1, "bytes": 8 * 2048 * 2}
-    assert c["all-reduce"] == {"count": 1, "bytes": (4 + 4) * 4}
-    assert c["reduce-scatter"] == {"count": 1, "bytes": 64}
+    assert {k: c["all-gather"][k] for k in ("count", "bytes")} == {"count": 1, "bytes": 8 * 2048 * 2}
+    assert {k: c["all-reduce"][k] for k in ("count", "bytes")} == {"count": 1, "bytes": (4 + 4) * 4}
+    assert {k: c["reduce-scatter"][k] for k in ("count", "bytes")} == {"count": 1, "bytes": 64}
+    assert c["all-gather"]["largest"] == [(8 * 2048 * 2, "bf16[8,2048]{1,0}")]
     assert "add" not in c
 
 

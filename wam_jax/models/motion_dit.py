@@ -271,7 +271,7 @@ class MotionDiT(nn.Module):
              deterministic: bool = True) -> tuple[Array, dict]:
         """Flow-matching loss of the motion head given :meth:`context` (B rows) and clean actions (B, H, A).
 
-        Each sample is repeated ``repeats`` times (the context is tiled, not recomputed) with fresh
+        Each sample is repeated ``repeats`` times (the context is repeated, not recomputed; copies adjacent, see ``flow.repeat_batch``) with fresh
         ``t = min(Beta(1.5, 1) / 0.999, 1)`` and noise per copy. Padded dims (``action_mask`` False) are
         zeroed in the noisy input and excluded from the masked global mean, so whatever the target holds
         there changes neither the loss nor the gradients.

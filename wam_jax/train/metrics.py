@@ -286,7 +286,10 @@ def hlo_collectives(hlo_text: str) -> dict[str, dict[str, float]]:
                 if d:
                     n *= int(d)
             nbytes += n * size[dt]
-        e = out.setdefault(kind, {"count": 0, "bytes": 0.0})
+        e = out.setdefault(kind, {"count": 0, "bytes": 0.0, "largest": []})
         e["count"] += 1
         e["bytes"] += nbytes
+        e["largest"].append((nbytes, mt.group(1)[:120]))
+    for e in out.values():  # the five largest results of each kind, for reading a plan
+        e["largest"] = sorted(e["largest"], key=lambda x: -x[0])[:5]
     return out

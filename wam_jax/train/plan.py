@@ -129,6 +129,10 @@ def format_plan(cfg: configs.Config, results: list[dict[str, Any]]) -> str:
             for k, v in sorted(r["collectives"].items()):
                 lines.append(f"| {k} | {v['count']} | {v['bytes'] / GiB:.3f} |")
             lines.append("")
+            for k, v in sorted(r["collectives"].items()):
+                big = ", ".join(f"{b / GiB:.2f} GiB {shape}" for b, shape in v.get("largest", []))
+                lines.append(f"largest {k}: {big}")
+            lines.append("")
         f = r["model_flops_per_sample"]
         lines.append(f"model FLOPs per sample (fwd+bwd): {f['total'] / 1e12:.2f} TFLOP; XLA cost analysis per "
                      f"device per step: {r.get('xla_flops_per_device', float('nan')) / 1e12:.2f} TFLOP")
