@@ -119,3 +119,28 @@ def test_dropout_active_only_when_not_deterministic(setup):
     r2 = rnd(params, jax.random.PRNGKey(2))
     assert float(jnp.max(jnp.abs(r1 - r2))) > 1e-4
     assert float(jnp.max(jnp.abs(r1 - d1))) > 1e-4
+
+
+def test_repeated_copies_share_the_context_exactly(setup):
+    """The loss's repeated diffusion steps feed r adjacent copies per context row; the grouped path
+    (context and embodiment weights not repeated) must equal the explicitly repeated context."""
+    from wam_jax import flow
+
+    m, params, (x, t, state, feats, eid), _ = setup
+    r = 3
+    rng = np.random.default_rng(1)
+    xr = jnp.asarray(rng.normal(size=(B * r, CFG.horizon, CFG.action_dim)), jnp.float32)
+    tr = jnp.asarray(rng.uniform(size=(B * r,)), jnp.float32)
+
+    def run(p, xr, tr, state, feats, eid, explicit):
+        def f(mod):
+            ctx = mod.context(state, feats, eid)
+            return mod.velocity(flow.repeat_batch(ctx, r) if explicit else ctx, xr, tr)
+        return nn.apply(f, m)({"params": p})
+
+    grouped = jax.jit(lambda *a: run(*a, False))(params, xr, tr, state, feats, eid)
+    explicit = jax.jit(lambda *a: run(*a, True))(params, xr, tr, state, feats, eid)
+    assert grouped.shape == (B * r, CFG.horizon, CFG.action_dim)
+    np.testing.assert_allclose(np.asarray(grouped), np.asarray(explicit), rtol=2e-5, atol=2e-5)
+    # copies of one sample at different flow times differ (the time really is per copy)
+    assert float(jnp.max(jnp.abs(grouped[0] - grouped[1]))) > 1e-4

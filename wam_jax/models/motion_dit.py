@@ -75,6 +75,9 @@ class CategorySpecificLinear(nn.Module):
 
     ``x`` (B, ..., in), ``ids`` (B,) int32 -> (B, ..., out). An id outside [0, E) gathers NaN weights
     (``mode="fill"``), so a bad embodiment id poisons the output instead of silently reusing a slot.
+    ``x`` may also hold r adjacent copies of each sample (B * r, ..., in) with ``ids`` (B,) (the
+    repeated diffusion steps): each sample's weights are then gathered once for its r copies instead of
+    r times (a (B * r, in, out) gather of 2560 x 2560 matrices is most of the head's memory traffic).
     """
 
     num_categories: int
@@ -90,9 +93,11 @@ class CategorySpecificLinear(nn.Module):
         b = self.param("bias", nn.with_logical_partitioning(nn.initializers.zeros, ("embodiment", self.axes[1])),
                        (self.num_categories, self.features), jnp.float32)
         ids = ids.astype(jnp.int32)
+        if x.shape[0] % ids.shape[0]:
+            raise ValueError(f"batch {x.shape[0]} is not a multiple of the {ids.shape[0]} embodiment ids")
         w_sel = jnp.take(w, ids, axis=0, mode="fill", fill_value=jnp.nan).astype(self.dtype)  # (B, in, out)
         b_sel = jnp.take(b, ids, axis=0, mode="fill", fill_value=jnp.nan).astype(self.dtype)  # (B, out)
-        xs = x.astype(self.dtype).reshape(x.shape[0], -1, fan_in)
+        xs = x.astype(self.dtype).reshape(ids.shape[0], -1, fan_in)  # copies of a sample share its row
         y = jnp.einsum("bli,bio->blo", xs, w_sel) + b_sel[:, None, :]
         return y.reshape(x.shape[:-1] + (self.features,))
 
@@ -121,7 +126,10 @@ def layer_norm(x: Array, eps: float) -> Array:
 
 class Attention(nn.Module):
     """diffusers ``Attention`` as used by the DiT: q/k/v/out Linear with bias, SDPA scale 1/sqrt(hd),
-    Dropout inside ``to_out``. ``kv`` = precomputed (k, v) each (B, S, heads, hd), or None = self."""
+    Dropout inside ``to_out``. ``kv`` = precomputed (k, v) each (B, S, heads, hd), or None = self.
+    With precomputed ``kv`` of B samples, ``x`` may hold r adjacent copies per sample (B * r, L, D): the
+    copies' queries are attended together as one (B, r * L) query row (exact: attention is per query),
+    so K/V are never repeated."""
 
     num_heads: int
     head_dim: int
@@ -146,7 +154,13 @@ class Attention(nn.Module):
     def __call__(self, x: Array, kv: tuple[Array, Array] | None, deterministic: bool) -> Array:
         q = self._split(self.to_q(x))
         k, v = self.project_kv(x) if kv is None else kv
+        n = x.shape[0]
+        if k.shape[0] != n:
+            if n % k.shape[0]:
+                raise ValueError(f"query batch {n} is not a multiple of the key/value batch {k.shape[0]}")
+            q = q.reshape((k.shape[0], -1) + q.shape[2:])
         o = jax.nn.dot_product_attention(q, k.astype(q.dtype), v.astype(q.dtype))
+        o = o.reshape((n, -1) + o.shape[2:])
         o = self.to_out(o.reshape(o.shape[:-2] + (-1,)))
         return self.drop(o, deterministic=deterministic)
 
@@ -227,7 +241,11 @@ class MotionDiT(nn.Module):
         return {"state_token": s, "kv": kvs, "embodiment_id": embodiment_id}
 
     def velocity(self, ctx: dict, noisy_actions: Array, t: Array, deterministic: bool = True) -> Array:
-        """Velocity (B, H, A) f32 for ``noisy_actions`` (B, H, A) at flow time ``t`` (B,) given :meth:`context`."""
+        """Velocity (B, H, A) f32 for ``noisy_actions`` (B, H, A) at flow time ``t`` (B,) given :meth:`context`.
+
+        ``noisy_actions`` and ``t`` may hold r adjacent copies per context row (B = r * context batch; the
+        repeated diffusion steps of :meth:`loss`): the context is used as is, never repeated.
+        """
         c = self.cfg
         B, H, A = noisy_actions.shape
         if A != c.action_dim or H > c.max_seq_len:
@@ -241,7 +259,9 @@ class MotionDiT(nn.Module):
                                (B, H, c.width)).astype(a.dtype)
         a = self.action_enc3(nn.swish(self.action_enc2(jnp.concatenate([a, tau], -1), eid)), eid)
         a = a.astype(jnp.float32) + self.pos_embed[:H][None]
-        x = jnp.concatenate([ctx["state_token"].astype(jnp.float32), a], axis=1)  # (B, 1+H, D) fp32 residual
+        s = ctx["state_token"].astype(jnp.float32)
+        s = jnp.repeat(s, B // s.shape[0], axis=0) if s.shape[0] != B else s
+        x = jnp.concatenate([s, a], axis=1)  # (B, 1+H, D) fp32 residual
         for blk, kv in zip(self.blocks, ctx["kv"], strict=True):
             x = blk(x, temb, kv, deterministic)
         shift, scale = jnp.split(self.norm_out(nn.silu(temb)), 2, axis=-1)
@@ -271,7 +291,7 @@ class MotionDiT(nn.Module):
              deterministic: bool = True) -> tuple[Array, dict]:
         """Flow-matching loss of the motion head given :meth:`context` (B rows) and clean actions (B, H, A).
 
-        Each sample is repeated ``repeats`` times (the context is repeated, not recomputed; copies adjacent, see ``flow.repeat_batch``) with fresh
+        Each sample is repeated ``repeats`` times (the context is neither recomputed nor repeated; copies adjacent, see ``flow.repeat_batch``) with fresh
         ``t = min(Beta(1.5, 1) / 0.999, 1)`` and noise per copy. Padded dims (``action_mask`` False) are
         zeroed in the noisy input and excluded from the masked global mean, so whatever the target holds
         there changes neither the loss nor the gradients.
@@ -280,7 +300,9 @@ class MotionDiT(nn.Module):
         if actions.ndim != 3 or actions.shape[1:] != (c.horizon, c.action_dim):
             raise ValueError(f"actions must be (B, {c.horizon}, {c.action_dim}), got {tuple(actions.shape)}")
         mask = jnp.broadcast_to(action_mask, actions.shape)
-        ctx, x0, mask = flow.repeat_batch((ctx, actions.astype(jnp.float32), mask), repeats)
+        # only the actions are repeated: the context (state token, video K/V) stays at B rows and the
+        # projectors / cross-attention group the adjacent copies (see CategorySpecificLinear, Attention)
+        x0, mask = flow.repeat_batch((actions.astype(jnp.float32), mask), repeats)
         k_t, k_n = jax.random.split(rng)
         t = flow.sample_motion_time(k_t, (x0.shape[0],), c.noise_beta_alpha, c.noise_beta_beta, c.noise_s)
         noise = jax.random.normal(k_n, x0.shape, jnp.float32)
