@@ -3,13 +3,17 @@
 Scene (robot at the origin facing +x): a whiteboard (mocap) standing in front of the robot, taller and
 wider than one arm covers from a fixed stance: its lower row is below hip height (squat) and its outer
 columns need the waist twist. The board is covered by a grid of "ink" patches (``ROWS x COLS``); each patch
-is a thin dark plate sitting proud of the board on a slide joint with friction, so pressing the gripper
-(or anything else of the robot) against it pushes it flush with the board, where it stays. The wiped
-coverage is therefore part of the physical state (qpos), the same in C MuJoCo and MJX, and the camera
-sees the board getting clean.
+is a thin dark plate sitting proud of the board on two slide joints: one normal to the board (pressing
+pushes it toward the board, it stays there: no spring) and one along the board's width toward -y, with
+friction loss (a hand pressed on the patch and moving across it drags it along; it stays where it is
+left). A patch is *wiped* only when it has been both pressed in (``> PRESSED``) and dragged along the
+board (``> DRAGGED``), i.e. something pressed on it *while moving across it*, which is what wiping is;
+knocking into the board presses patches but rarely also drags them 2 cm the right way. (The session-1
+rule, pressed only, was met by random tokens in 3 of 4 episodes.) The wiped coverage is part of the
+physical state (qpos), the same in C MuJoCo and MJX, and the camera sees the patches moved.
 
 Reset randomises the board position (distance, lateral offset, height).
-Success: wiped coverage (fraction of patches pushed in by more than ``WIPED``) >= ``COVERAGE``.
+Success: wiped coverage (fraction of wiped patches) >= ``COVERAGE``.
 """
 
 from __future__ import annotations
@@ -24,8 +28,14 @@ from envs.tasks.base import Task, body_id, mocap_id, register_task
 ROWS, COLS = 3, 5
 BOARD_HALF = (0.01, 0.3, 0.23)  # board panel half extents (x thickness, y width, z height)
 BOARD_Z = 0.75  # board centre height (body origin on the floor)
-PROUD = 0.012  # how far an unwiped patch stands off the board
-WIPED = 0.007
+PROUD = 0.012  # how far an untouched patch stands off the board
+PRESS_TRAVEL = 0.008  # normal travel: a pressed patch still stands 4 mm proud, so a wiping hand keeps contact
+PRESSED = 0.005  # normal displacement that counts as pressed
+PRESS_FRICTION = 0.5  # N: friction loss of the normal slide (edge contacts of a passing hand do not pop it out)
+DRAG_TRAVEL = 0.04  # in-plane travel along the board's width, toward -y only (a wiped patch that a wobbling
+#                     hand pushes back a little stays wiped; a stray +y push cannot waste travel)
+DRAGGED = 0.02  # in-plane displacement that counts as dragged
+DRAG_FRICTION = 0.4  # N: friction loss of the in-plane slide (a brush past does not drag a patch far)
 COVERAGE = 0.9
 INK = (0.15, 0.2, 0.55, 1.0)
 
@@ -42,7 +52,7 @@ def cell_centres():
 class WipeBoard(Task):
     name = "wipe_board"
     prompt = "Clean the whiteboard thoroughly."
-    episode_seconds = 16.0
+    episode_seconds = 24.0
 
     board_x = (0.40, 0.44)
     board_y = (-0.04, 0.04)
@@ -51,7 +61,8 @@ class WipeBoard(Task):
     def build_scene(self, spec) -> None:
         b = spec.worldbody.add_body(name="board", pos=[0.42, 0.0, 0.0], mocap=True)
         hx, hy, hz = BOARD_HALF
-        props.box(b, "board_panel", (hx, hy, hz), (hx, 0, BOARD_Z), props.WHITE)
+        # a slippery panel: a hand pressing a patch slides over the board, the patch (friction 1) drags along
+        props.box(b, "board_panel", (hx, hy, hz), (hx, 0, BOARD_Z), props.WHITE, friction=(0.1, 0.005, 0.0001))
         props.box(b, "board_frame_top", (hx + 0.005, hy + 0.02, 0.015), (hx, 0, BOARD_Z + hz + 0.015), props.GREY)
         props.box(b, "board_frame_bot", (hx + 0.005, hy + 0.02, 0.015), (hx, 0, BOARD_Z - hz - 0.015), props.GREY)
         for s in (1, -1):
@@ -60,8 +71,10 @@ class WipeBoard(Task):
         cy = hy / COLS * 0.94
         cz = hz / ROWS * 0.94
         for i, (y, z) in enumerate(cell_centres()):
-            c = props.slide_body(b, f"ink{i}", (0.0, float(y), float(z)), (1.0, 0.0, 0.0), (0.0, PROUD),
-                                 damping=5.0, armature=0.01)
+            n = props.slide_body(b, f"ink{i}", (0.0, float(y), float(z)), (1.0, 0.0, 0.0), (0.0, PRESS_TRAVEL),
+                                 damping=5.0, frictionloss=PRESS_FRICTION, armature=0.01, mass=0.01)
+            c = props.slide_body(n, f"ink{i}_drag", (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), (-DRAG_TRAVEL, 0.0),
+                                 damping=2.0, frictionloss=DRAG_FRICTION, armature=0.01)
             g = props.box(c, f"ink{i}_geom", (PROUD / 2, cy, cz), (-PROUD / 2, 0, 0), INK, mass=0.02)
             # patches touch only the robot (robot geoms have contype 2): never the board or each other
             g.contype, g.conaffinity = 0, 2
@@ -71,11 +84,12 @@ class WipeBoard(Task):
 
         self.board_mocap = mocap_id(model, "board")
         self.board_body = body_id(model, "board")
-        adr = []
-        for i in range(ROWS * COLS):
-            j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"ink{i}_slide")
-            adr.append(int(model.jnt_qposadr[j]))
-        self.ink_qpos = np.array(adr)
+        def adr(name):
+            j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+            return int(model.jnt_qposadr[j])
+
+        self.ink_qpos = np.array([adr(f"ink{i}_slide") for i in range(ROWS * COLS)])  # normal (press)
+        self.ink_drag_qpos = np.array([adr(f"ink{i}_drag_slide") for i in range(ROWS * COLS)])  # in-plane
         self.cells = cell_centres()
 
     def reset_objects(self, rng, sim, qpos, mocap_pos, mocap_quat):
@@ -83,12 +97,20 @@ class WipeBoard(Task):
         bx, by = props.uniform(k[0], self.board_x), props.uniform(k[1], self.board_y)
         mocap_pos, mocap_quat = props.place_mocap(mocap_pos, mocap_quat, self.board_mocap, bx, by,
                                                   props.uniform(k[2], self.board_dz))
-        qpos = qpos.at[self.ink_qpos].set(0.0)
+        qpos = qpos.at[self.ink_qpos].set(0.0).at[self.ink_drag_qpos].set(0.0)
         return qpos, mocap_pos, mocap_quat, {}
 
+    def pressed(self, data):
+        """(ROWS*COLS,) bool: which patches have been pressed toward the board."""
+        return jnp.asarray(data.qpos)[self.ink_qpos] > PRESSED
+
+    def drag(self, data):
+        """(ROWS*COLS,) in-plane displacement of each patch along the board's +y (m)."""
+        return jnp.asarray(data.qpos)[self.ink_drag_qpos]
+
     def wiped(self, data):
-        """(ROWS*COLS,) bool: which patches have been wiped."""
-        return jnp.asarray(data.qpos)[self.ink_qpos] > WIPED
+        """(ROWS*COLS,) bool: which patches have been wiped (pressed in AND dragged along the board)."""
+        return self.pressed(data) & (-self.drag(data) > DRAGGED)
 
     def coverage(self, data):
         return jnp.mean(self.wiped(data).astype(jnp.float32))
@@ -97,8 +119,8 @@ class WipeBoard(Task):
         return self.coverage(data) >= COVERAGE
 
     def staged_success(self, sim, qpos, mocap_pos, info):
-        """A goal configuration (for tests): every ink patch pushed flush. Returns qpos."""
-        return qpos.at[self.ink_qpos].set(PROUD)
+        """A goal configuration (for tests): every ink patch pressed in and dragged. Returns qpos."""
+        return qpos.at[self.ink_qpos].set(PRESS_TRAVEL).at[self.ink_drag_qpos].set(-0.03)
 
     def privileged(self, sim, data, info) -> dict:
         board = jnp.asarray(data.mocap_pos[self.board_mocap])
@@ -110,5 +132,7 @@ class WipeBoard(Task):
             "board_pos": board,
             "cell_centres": centres,
             "wiped": self.wiped(data),
+            "pressed": self.pressed(data),
+            "drag": self.drag(data),
             "coverage": self.coverage(data),
         }
