@@ -1,9 +1,15 @@
 """Closed-loop evaluation over tasks x N parallel envs: results.json, results.md, bar chart, videos.
 
-Backends: ``mjx`` (envs/rollout.py: jitted vmap + scan, rendering at policy queries) and ``cpu``
-(envs/cpu_sim.py: the same env functions on C MuJoCo, for CPU-only machines where MJX compile of the
-G1 scene costs minutes); ``auto`` picks mjx when JAX sees an accelerator. Every result records the
-root-assist strength used (0 = fully physical).
+Backends: ``mjx`` (envs/rollout.py: vmap over envs, scan over control steps, rendering at policy
+queries) and ``cpu`` (envs/cpu_sim.py: the same env functions on C MuJoCo, for CPU-only machines where
+MJX compile of the G1 scene costs minutes); ``auto`` picks mjx when JAX sees an accelerator. Every
+result records the root-assist strength used (0 = fully physical).
+
+:func:`evaluate_tasks` runs the mjx backend as :class:`envs.rollout.StepRollout`: the policy query is
+compiled ONCE for all tasks when it reads only task-independent observation keys (the MotionWAM policy:
+image + raw proprio + prompt id, see :func:`wam_env_policy`; random tokens: nothing), and each task's
+physics + render program is compiled in a background thread while the previous task runs. Each result
+records its compile and run seconds.
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from envs import controller as ctl
@@ -84,6 +91,8 @@ class TaskResult:
     falls: int
     nan_envs: int
     seconds: float
+    compile_seconds: float | None = None  # mjx: this task's physics + render compile (background thread)
+    control_steps: int | None = None  # control steps run (the loop stops once every env is done)
 
 
 def evaluate_task(task_name: str, policy_kind: str, *, n_envs: int, n_steps: int, exec_steps: int, seed: int,
@@ -136,11 +145,146 @@ def evaluate_task(task_name: str, policy_kind: str, *, n_envs: int, n_steps: int
         raise ValueError(f"unknown backend {backend!r}; choose auto, mjx or cpu")
     if video is not None:
         _write_video(out_dir / f"{task_name}.mp4", video, fps)
+    return _result(task, np.asarray(succ), np.asarray(st), fell, nan, n_envs, time.time() - t0)
+
+
+def _result(task, succ, st, fell, nan, n_envs, seconds, **kw) -> TaskResult:
     k = int(np.sum(succ))
     tts = st[st >= 0]
-    return TaskResult(task=task_name, prompt=task.prompt, n=n_envs, successes=k, success_rate=k / n_envs,
+    return TaskResult(task=task.name, prompt=task.prompt, n=n_envs, successes=k, success_rate=k / n_envs,
                       ci95=wilson(k, n_envs), mean_time_to_success_s=float(np.mean(tts) * 0.02) if len(tts) else None,
-                      falls=int(np.sum(fell)), nan_envs=int(np.sum(nan)), seconds=time.time() - t0)
+                      falls=int(np.sum(fell)), nan_envs=int(np.sum(nan)), seconds=seconds, **kw)
+
+
+def wam_env_policy(policy):
+    """The per-env rollout policy of a ``wam_jax.policy.Policy`` that reads only task-independent
+    observation keys (``OBS_KEYS``): image, raw proprio and the task's prompt id, so ONE compiled query
+    serves every task (``Policy.env_policy_fn`` bakes the prompt in: one program per task)."""
+    if policy.state_fn_jax is None:
+        raise ValueError("the MJX evaluator needs a policy with an on-device raw-state transform "
+                         "(single-column embodiment)")
+
+    def fn(params, obs, rng):
+        batched = {"image": obs["image"][None], "state": obs["proprio"][None], "prompt_id": obs["prompt_id"][None]}
+        return policy.sample_fn_raw(params, batched, rng)[0]
+
+    return fn
+
+
+WAM_OBS_KEYS = ("image", "proprio", "prompt_id")
+
+
+def evaluate_tasks(tasks, policy_kind: str, *, n_envs: int, n_steps: int, exec_steps: int, seed: int,
+                   root_assist: float, backend: str, render_size: int, micro_batch: int, latency_steps: int,
+                   num_videos: int, out_dir: Path, wam_policy=None, progress=None, log=print,
+                   chunk_shape: tuple[int, ...] | None = None, compile_only: bool = False) -> list[TaskResult]:
+    """Evaluate ``tasks`` (names) with ``policy_kind`` (expert | random) or a ``wam_jax.policy.Policy``
+    (``wam_policy``); mjx: shared policy compile + per-task physics compiled ahead of the runs in a
+    background thread (see the module docstring); cpu: :func:`evaluate_task` per task.
+
+    ``compile_only`` (mjx): only build, reset and compile every task's physics + render programs for
+    action chunks of ``chunk_shape`` (n_envs, H, 66) and return [] -- with JAX's persistent compilation
+    cache on, a later evaluation with the same eval settings loads them instead of compiling (``make
+    demo`` does this while it trains; the programs do not depend on the policy)."""
+    tasks = list(tasks)
+    if backend == "cpu":
+        if wam_policy is not None:
+            raise ValueError("the MotionWAM policy sees rendered images: use --run.backend mjx")
+        out = []
+        for name in tasks:
+            r = evaluate_task(name, policy_kind, n_envs=n_envs, n_steps=n_steps, exec_steps=exec_steps, seed=seed,
+                              root_assist=root_assist, backend="cpu", render_size=render_size,
+                              micro_batch=micro_batch, latency_steps=latency_steps, num_videos=num_videos,
+                              out_dir=out_dir, progress=None if progress is None else
+                              (lambda it, n=name: progress(it, desc=n, leave=False)))
+            log(_line(r))
+            out.append(r)
+        return out
+    if backend != "mjx":
+        raise ValueError(f"unknown backend {backend!r}; choose auto, mjx or cpu")
+    from concurrent.futures import ThreadPoolExecutor
+
+    from envs.render import Renderer
+    from envs.rollout import StepRollout, make_query
+
+    params = tok.load()
+    controller = ctl.TokenController(params, ctl.ControllerConfig(assist=root_assist))
+    rng = jax.random.PRNGKey(seed)
+    shared = None
+    if wam_policy is not None:
+        h, w, _ = wam_policy.image_shape
+        if (h, w) != (render_size, render_size):
+            raise ValueError(f"the policy expects {h}x{w} images; set --eval.render-size {h}")
+        shared = make_query(wam_env_policy(wam_policy), n_envs, micro_batch, WAM_OBS_KEYS)
+        pparams = wam_policy.params
+        pids = {t: jnp.full((n_envs,), wam_policy.prompt_id(get_task(t).prompt), jnp.int32) for t in tasks}
+    elif policy_kind == "random":
+        shared = make_query(common.random_token_policy, n_envs, micro_batch, ())
+        pparams = params
+    else:
+        pparams = params
+
+    def query_for(name):
+        if wam_policy is not None:
+            return lambda p, obs, key: shared(p, {**obs, "prompt_id": pids[name]}, key)
+        if shared is not None:
+            return shared
+        return make_query(resolve_policy(policy_kind, name), n_envs, micro_batch)
+
+    if wam_policy is not None:
+        chunk_shape = (n_envs, wam_policy.horizon, wam_policy.action_dim)
+
+    def prepare(name):
+        t0 = time.time()
+        env = Env(get_task(name), controller)
+        steps = n_steps or env.episode_steps
+        sr = StepRollout(env.task, n_envs, steps, exec_steps, env=env, latency_steps=latency_steps,
+                         renderer=Renderer.create(env.sim.model, render_size, render_size), n_video=num_videos)
+        q = None if compile_only else query_for(name)
+        shape = chunk_shape
+        if shape is None:  # e.g. an expert: its chunk horizon from its traced output
+            obs = jax.eval_shape(sr._observe, sr.reset(rng))
+            shape = jax.eval_shape(q, pparams, obs, jax.random.PRNGKey(0)).shape
+        sr.prepare(rng, tuple(shape))
+        sr.compile_s = time.time() - t0  # model build + reset + trace + compile
+        return sr, q
+
+    if compile_only:
+        if chunk_shape is None:
+            raise ValueError("compile_only needs chunk_shape (n_envs, H, 66)")
+        for name in tasks:
+            log(f"{name}: physics + render programs compiled ({prepare(name)[0].compile_s:.0f} s)")
+        return []
+
+    results = []
+    if wam_policy is not None:  # compile the shared policy query now, while the worker compiles task 1
+        t0 = time.time()
+        dummy = {"image": np.zeros((n_envs, h, w, 3), np.uint8),
+                 "proprio": np.zeros((n_envs, wam_policy.raw_state_dim), np.float32)}
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="mjx-compile") as pool:
+        futures = [pool.submit(prepare, t) for t in tasks]  # compiled in order, ahead of the runs
+        if wam_policy is not None:
+            jax.block_until_ready(query_for(tasks[0])(pparams, dummy, jax.random.PRNGKey(0)))
+            log(f"policy query compiled once for {len(tasks)} tasks ({time.time() - t0:.0f} s)")
+        for name, fut in zip(tasks, futures, strict=True):
+            sr, q = fut.result()
+            t0 = time.time()
+            out = jax.device_get(sr.run(q, pparams, rng, progress=None if progress is None else
+                                        (lambda it, n=name: progress(it, desc=n, leave=False))))
+            run_s = time.time() - t0
+            if num_videos:
+                _write_video(out_dir / f"{name}.mp4", np.asarray(out["frames"])[:, 0], max(1, round(50 / exec_steps)))
+            r = _result(sr.env.task, out["success"], out["success_t"], out["fell"], out["nan"], n_envs, run_s,
+                        compile_seconds=sr.compile_s, control_steps=int(min(out["queries"] * exec_steps, sr.n_steps)))
+            log(_line(r))
+            results.append(r)
+    return results
+
+
+def _line(r: TaskResult) -> str:
+    extra = "" if r.compile_seconds is None else f", compile {r.compile_seconds:.0f} s, {r.control_steps} control steps"
+    return (f"{r.task}: {r.successes}/{r.n} = {r.success_rate:.2f} CI95 [{r.ci95[0]:.2f}, {r.ci95[1]:.2f}] "
+            f"falls {r.falls} nan {r.nan_envs} (run {r.seconds:.0f} s{extra})")
 
 
 def write_reports(results: list[TaskResult], meta: dict, out_dir: Path) -> None:

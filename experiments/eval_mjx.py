@@ -22,6 +22,8 @@ class EvalArgs:
     policy: str = "expert"  # expert | random (ignored when --run.checkpoint is given)
     checkpoint: str = ""  # a trained MotionWAM checkpoint dir: evaluate it through wam_jax.policy's sample_fn
     backend: str = "auto"  # auto (mjx on an accelerator, else cpu) | mjx | cpu (C MuJoCo, same env functions)
+    compile_only: bool = False  # mjx: only compile the tasks' physics + render programs (for chunks of the
+    # config's motion horizon) into JAX's persistent cache (JAX_COMPILATION_CACHE_DIR) and exit
 
 
 def _parse(argv):
@@ -88,20 +90,25 @@ def main(argv=None) -> list:
     out.mkdir(parents=True, exist_ok=True)
     renderer = warp_status()
     print(f"backend {backend}; MJX-Warp renderer: {renderer}; root assist {ev.root_assist}", flush=True)
-    results = []
-    for name in progress(tasks, desc="tasks"):
-        r = evaluate.evaluate_task(name, run.policy, n_envs=ev.n_envs, n_steps=ev.n_steps, exec_steps=ev.exec_steps,
-                                   seed=ev.seed, root_assist=ev.root_assist, backend=backend,
-                                   render_size=ev.render_size, micro_batch=ev.policy_micro_batch,
-                                   latency_steps=ev.latency_steps, num_videos=ev.num_videos, out_dir=out,
-                                   progress=lambda it, n=name: progress(it, desc=n, leave=False),
-                                   **({} if pol is None else {"policy_fn": pol.env_policy_fn(get_task(name).prompt),
-                                                              "policy_params": pol.params}))
-        print(f"{r.task}: {r.successes}/{r.n} = {r.success_rate:.2f} CI95 [{r.ci95[0]:.2f}, {r.ci95[1]:.2f}] "
-              f"falls {r.falls} nan {r.nan_envs} ({r.seconds:.0f} s)", flush=True)
-        results.append(r)
+    if run.compile_only:
+        if backend != "mjx" or not jax.config.jax_compilation_cache_dir:
+            raise SystemExit("--run.compile-only needs --run.backend mjx and a persistent compilation cache "
+                             "(set JAX_COMPILATION_CACHE_DIR=DIR)")
+        m = cfg.model.motion
+        evaluate.evaluate_tasks(tasks, run.policy, n_envs=ev.n_envs, n_steps=ev.n_steps, exec_steps=ev.exec_steps,
+                                seed=ev.seed, root_assist=ev.root_assist, backend=backend, render_size=ev.render_size,
+                                micro_batch=ev.policy_micro_batch, latency_steps=ev.latency_steps,
+                                num_videos=ev.num_videos, out_dir=out, log=lambda s: print(s, flush=True),
+                                chunk_shape=(ev.n_envs, m.horizon, m.action_dim), compile_only=True)
+        return []
+    results = evaluate.evaluate_tasks(tasks, run.policy, n_envs=ev.n_envs, n_steps=ev.n_steps,
+                                      exec_steps=ev.exec_steps, seed=ev.seed, root_assist=ev.root_assist,
+                                      backend=backend, render_size=ev.render_size, micro_batch=ev.policy_micro_batch,
+                                      latency_steps=ev.latency_steps, num_videos=ev.num_videos, out_dir=out,
+                                      wam_policy=pol, progress=progress, log=lambda m: print(m, flush=True))
     meta = {"policy": run.checkpoint or run.policy, "backend": backend, "root_assist": ev.root_assist, "renderer": renderer,
-            "exec_steps": ev.exec_steps, "latency_steps": ev.latency_steps, "seed": ev.seed, "config": cfg.name}
+            "exec_steps": ev.exec_steps, "latency_steps": ev.latency_steps, "seed": ev.seed, "config": cfg.name,
+            "n_envs": ev.n_envs, "n_steps": ev.n_steps or "episode"}
     evaluate.write_reports(results, meta, out)
     print(f"wrote {out}/results.json, results.md, success.png", flush=True)
     return results

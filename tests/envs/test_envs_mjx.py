@@ -9,7 +9,7 @@ from envs import tokenizer as tok
 from envs.env import Env
 from envs.experts import kick_soccer as expert
 from envs.render import Renderer
-from envs.rollout import make_rollout
+from envs.rollout import StepRollout, make_query, make_rollout
 
 N_ENVS = 3
 
@@ -53,3 +53,33 @@ def test_wrong_action_shape_and_unknown_task(setup):
         jax.eval_shape(env.step, state, jnp.zeros((2, 66)))
     with pytest.raises(KeyError, match="unknown task"):
         make_rollout(expert.policy, "no_such_task", 2, 2, 1)
+
+
+def test_step_rollout_matches_fused_rollout(setup):
+    """StepRollout (host loop; C MuJoCo kinematics at reset; separately compiled block and query) gives
+    the fused program's outcome, final states and frames on the same keys, fault injection included."""
+    env, params, _, clean = setup
+    sr = StepRollout("kick_soccer", N_ENVS, 4, 2, env=env, renderer=Renderer.create(env.sim.model, 8, 8), n_video=1)
+    query = make_query(expert.policy, N_ENVS)
+    sr.prepare(jax.random.PRNGKey(0), (N_ENVS, 16, 66))
+    out = jax.device_get(sr.run(query, params, jax.random.PRNGKey(0)))
+    for k in ("success", "success_t", "fell", "nan"):
+        np.testing.assert_array_equal(out[k], clean[k], err_msg=k)
+    np.testing.assert_allclose(out["final_root"], clean["final_root"], atol=1e-5)
+    assert out["frames"].shape == clean["frames"].shape
+    assert np.mean(out["frames"] != clean["frames"]) < 0.01  # float32 kinematics rounding at pixel edges
+    bad = jax.device_get(sr.run(query, params, jax.random.PRNGKey(0), poison=jnp.array([False, True, False])))
+    assert bad["nan"].tolist() == [False, True, False]
+    np.testing.assert_allclose(bad["final_root"][[0, 2]], clean["final_root"][[0, 2]], atol=1e-5)
+
+
+def test_make_query_shares_one_compile_across_observation_layouts():
+    """A policy reading only obs_keys compiles once, whatever other (task-specific) keys obs carries."""
+    pol = lambda p, obs, rng: jnp.zeros((16, 66)) + obs["proprio"][:1] * p  # noqa: E731
+    q = make_query(pol, 4, 2, ("proprio",))
+    a = q(1.0, {"proprio": jnp.ones((4, 35)), "privileged": jnp.zeros((4, 3))}, jax.random.PRNGKey(0))
+    b = q(2.0, {"proprio": jnp.ones((4, 35)), "privileged": jnp.zeros((4, 9)), "x": jnp.zeros(4)},
+          jax.random.PRNGKey(1))
+    assert a.shape == (4, 16, 66) and float(b[0, 0, 0]) == 2.0 and q.jitted._cache_size() == 1
+    with pytest.raises(KeyError, match="proprio"):
+        q(1.0, {"image": jnp.zeros((4, 8, 8, 3))}, jax.random.PRNGKey(0))
