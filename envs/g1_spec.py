@@ -47,7 +47,8 @@ _SPEC_CACHE = None
 
 def state_to_model(raw: np.ndarray, stats: dict | None = None) -> np.ndarray:
     """(..., 35) raw proprio -> (..., 64) model state. ``stats`` = {"min": (35,), "max": (35,)} of the raw
-    column (dataset norm stats); None leaves the min-max parts unscaled (the simulator's raw view)."""
+    column (dataset norm stats; the data pipeline's ``min_max`` rule, dims with max == min -> 0); None
+    leaves the min-max parts unscaled (the simulator's raw view)."""
     raw = np.asarray(raw, np.float32)
     if raw.shape[-1] != RAW_STATE_DIM:
         raise ValueError(f"g1_sim {STATE_COLUMN} must have {RAW_STATE_DIM} values, got shape {raw.shape}")
@@ -55,7 +56,9 @@ def state_to_model(raw: np.ndarray, stats: dict | None = None) -> np.ndarray:
     if stats is not None:
         lo = np.asarray(stats["min"], np.float32)[29:35]
         hi = np.asarray(stats["max"], np.float32)[29:35]
-        rest = 2 * (rest - lo) / np.maximum(hi - lo, 1e-6) - 1
+        rng = hi - lo
+        ok = rng > 1e-8  # as the data pipeline's min_max: a dim with max == min maps to 0
+        rest = np.where(ok, 2 * (rest - lo) / np.where(ok, rng, 1.0) - 1, 0.0).astype(np.float32)
     return np.concatenate([np.sin(raw[..., :29]), np.cos(raw[..., :29]), rest], axis=-1)
 
 

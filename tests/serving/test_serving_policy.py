@@ -85,10 +85,9 @@ def test_transforms_match_data_pipeline_and_sim(policy, tiny_checkpoint):
     ours = np.stack([policy.state_fn(r) for r in raw])
     st = stats["observation.state"]
     sims = g1_spec.state_to_model(raw, {"min": st.min, "max": st.max})
-    # dims whose dataset range is 0 (e.g. gravity z of an always-upright dataset): the data pipeline, and
-    # so training and the policy, map them to 0; g1_spec.state_to_model maps them to -1. Compare the rest.
-    const = np.concatenate([np.zeros(58, bool), (st.max - st.min)[29:35] < 1e-6])
-    np.testing.assert_allclose(ours[:, ~const], sims[:, ~const], atol=1e-5)
+    # dims whose dataset range is 0 (e.g. gravity z of an always-upright dataset) map to 0 on every path
+    const = np.concatenate([np.zeros(58, bool), (st.max - st.min)[29:35] < 1e-8])
+    np.testing.assert_allclose(ours, sims, atol=1e-5)
     np.testing.assert_array_equal(ours[:, const], 0.0)
     np.testing.assert_allclose(np.asarray(jax.jit(policy.state_fn_jax)(raw)), ours, atol=1e-5)  # on-device twin
 
