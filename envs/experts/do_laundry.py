@@ -1,10 +1,12 @@
 """Scripted Do Laundry expert: turn right to the laundry stool, squat and pick the clothes with the right
 gripper, face the washing machine, squat to the drum opening, reach in and let go.
 
-Memoryless: the phase is read from the world state (clothes held or not).
+Memoryless: the phase is read from the world state (clothes held or not). The left arm stays tucked.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax.numpy as jnp
 
@@ -13,6 +15,9 @@ from envs.experts import wholebody as wb
 SIDE = "right"
 HAND = (0.40, -0.15)
 REACH_IN = 0.09  # how far past the front panel the clothes are released
+# the free (left) arm tucked against the side, elbow up: hanging at rest it catches the open door (which
+# swings out toward the robot on the left) while the robot squats and turns, and the push twists the torso
+TUCK_L = (0.5, 0.1, 0.0, 1.3, 0.0, 0.0, 0.0)
 
 
 def plan(obs) -> wb.Plan:
@@ -21,11 +26,12 @@ def plan(obs) -> wb.Plan:
     cloth, opening = pr["cloth_pos"], pr["opening"]
     held = wb.holding(obs, SIDE, cloth)
     yaw_p = wb.facing(obs, cloth[:2], 0.35)
-    pick, _ = wb.grasp(obs, SIDE, cloth, wb.spot_for(cloth[:2], yaw_p, HAND), yaw_p)
+    pick, _ = wb.grasp(obs, SIDE, cloth, wb.spot_for(cloth[:2], yaw_p, HAND), yaw_p, hold_height=True)
     drop = opening + jnp.array([REACH_IN, 0.0, 0.03])
     place = wb.carry(obs, SIDE, drop, wb.spot_for(drop[:2], 0.0, (HAND[0] + 0.02, HAND[1])), 0.0,
                      point=wb.FWD, release_xy=0.05, release_z=0.04, carry_xy=(0.28, -0.18))
-    return wb.select(held, place, pick)
+    tuck = jnp.asarray(TUCK_L, jnp.float32)
+    return dataclasses.replace(wb.select(held, place, pick), arm_l=tuck)
 
 
 policy = wb.token_policy(plan)  # (params, obs, rng) -> (16, 66) motion tokens + grippers

@@ -41,6 +41,7 @@ def run(task: str, n: int, seed: int = 1000, kind: str = "expert", exec_steps: i
     env = Env(task)
     policy = policy_of(task, kind)
     sim = CpuSim(env, n)
+    run.last_sim = sim  # for diagnostics (contacts of an env's MjData)
     state = sim.reset(jax.random.split(jax.random.PRNGKey(seed), n))
     obs_fn = jax.jit(jax.vmap(env.observe))
     pol = jax.jit(jax.vmap(policy, in_axes=(None, 0, 0)))

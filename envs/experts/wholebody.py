@@ -298,7 +298,7 @@ def with_arm(plan: Plan, side: str, q, grip):
 
 
 def grasp(obs, side: str, p_obj, spot_xy, spot_yaw, *, point=FWD_DOWN, approach=0.07, close_at=0.028,
-          waist_pitch=0.2, walk_tol=0.05, height=None, lift=0.0, hover=0.08):
+          waist_pitch=0.2, walk_tol=0.05, height=None, lift=0.0, hover=0.08, hold_height=False):
     """Walk to ``spot`` (pelvis xy, yaw), then squat / reach to ``p_obj`` from ``approach`` m behind along the
     pointing direction and close the gripper when the grasp site is within ``close_at``."""
     vx, vy, wz, e_pos, e_yaw = base_to(obs, spot_xy, spot_yaw)
@@ -315,6 +315,11 @@ def grasp(obs, side: str, p_obj, spot_xy, spot_yaw, *, point=FWD_DOWN, approach=
     tgt = tgt + jnp.array([0.0, 0.0, lift])
     # the squat depth follows the object, not the moving target (no bobbing while approaching)
     h = height_for(p_obj[2] + lift) if height is None else jnp.asarray(height, jnp.float32)
+    # ... but the pelvis goes no lower while the hand is still below the object and away from it: squatting
+    # first brings the hanging hand under the support's edge (the fingers then catch on it)
+    if hold_height:
+        _, h_now = current(obs)
+        h = jnp.where(far & (site[2] < p_obj[2] + 0.02), jnp.maximum(h, h_now), h)
     waist = jnp.array([0.0, 0.0, jnp.where(h < 0.66, waist_pitch, 0.0)])
     q = reach(obs, side, tgt, h, waist, pt, jnp.asarray(FINGERS_Y))
     reach_plan = with_arm(dataclasses.replace(standing(0.0, 0.0, 0.0, h), waist=waist), side, q,
