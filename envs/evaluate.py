@@ -259,8 +259,9 @@ def evaluate_tasks(tasks, policy_kind: str, *, n_envs: int, n_steps: int, exec_s
     results = []
     if wam_policy is not None:  # compile the shared policy query now, while the worker compiles task 1
         t0 = time.time()
-        dummy = {"image": np.zeros((n_envs, h, w, 3), np.uint8),
-                 "proprio": np.zeros((n_envs, wam_policy.raw_state_dim), np.float32)}
+        # jax arrays like the observe program's outputs (numpy inputs would be a second jit cache entry)
+        dummy = {"image": jnp.zeros((n_envs, h, w, 3), jnp.uint8),
+                 "proprio": jnp.zeros((n_envs, wam_policy.raw_state_dim), jnp.float32)}
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="mjx-compile") as pool:
         futures = [pool.submit(prepare, t) for t in tasks]  # compiled in order, ahead of the runs
         if wam_policy is not None:
@@ -278,6 +279,8 @@ def evaluate_tasks(tasks, policy_kind: str, *, n_envs: int, n_steps: int, exec_s
                         compile_seconds=sr.compile_s, control_steps=int(min(out["queries"] * exec_steps, sr.n_steps)))
             log(_line(r))
             results.append(r)
+    if shared is not None:
+        log(f"policy query: {shared.jitted._cache_size()} compiled program(s) for {len(tasks)} tasks")
     return results
 
 
