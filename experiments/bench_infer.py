@@ -19,6 +19,8 @@ in the compute dtype (no checkpoint, no host copy of 2B weights). Measured, each
     ``CosmosTransformer3DModel`` built with hook_block + 1 blocks (output = block-k activations) + a
     torch DiT-B head of the same shape (K/V cached across the 4 steps), bf16, eager and torch.compile.
 
+  * ``policy`` (``--run.policy``, default on): ``Policy.infer`` (h2d / compute / d2h) and the loopback
+    WebSocket round trip, through :func:`experiments.bench_policy.run_policy_bench` in the same process.
 Prints a table and writes JSON (median / p99 / mean ms, Hz, XLA FLOP counts, ratios) to ``--run.out``.
 """
 
@@ -48,6 +50,7 @@ class BenchArgs:
     torch_compile: bool = True  # also time the torch.compile'd reference (GPU only)
     iterative_steps: int = 0  # >1: also time a chunk with wam.future_flow_steps = this (Cosmos-Policy-like)
     torch_compile_deadline_s: float = 300.0  # skip torch.compile when the run is older than this
+    policy: bool = True  # also time Policy.infer and the WebSocket round trip (experiments.bench_policy)
 
 
 def _stats(ms: list[float]) -> dict:
@@ -434,6 +437,16 @@ def run(cfg, args: BenchArgs) -> dict:
         res["jax"] = bench_jax(cfg, args)
         res["jax"]["attention_fallback"] = "xla"
     dump()
+    if args.policy:
+        try:
+            from experiments.bench_policy import BenchArgs as PolicyArgs
+            from experiments.bench_policy import run_policy_bench
+
+            _log("Policy.infer + WebSocket (experiments.bench_policy)")
+            res["policy"] = run_policy_bench(cfg, None, PolicyArgs(iters=args.iters, warmup=3, max_batch=1))
+        except Exception as e:  # noqa: BLE001 - the chunk numbers stand on their own; say why this failed
+            res["policy"] = {"error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()[-2000:]}
+        dump()
     if args.torch_ref:
         try:
             res["torch"] = bench_torch(cfg, args, deadline)
