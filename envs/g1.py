@@ -11,7 +11,9 @@ Source: the Menagerie ``unitree_g1/g1.xml`` shipped by the PyPI package
 * collisions (MJX-JAX friendly, primitives only): one box per foot, one capsule per shin, one capsule per
   forearm, palm + two finger boxes per gripper. The Menagerie mesh colliders are removed. Robot geoms
   never collide with each other; collision bits (``ROBOT_CONTYPE`` ...) keep impossible pairs out of
-  MJX's broadphase, so a task adds objects without writing contact pairs.
+  MJX's broadphase, so a task adds objects without writing contact pairs. Only the legs touch the floor
+  by default (``RobotOptions.arm_floor_contacts``); MJX carries at most ``max_contact_points`` contacts
+  per condim group; ``exclude_static_pairs`` drops contacts between immovable bodies (BENCHMARKS.md).
 * grippers: a parallel-jaw gripper (two slide fingers, one position actuator each, ALOHA-2-like 0..45 mm
   per finger) on each wrist yaw link, replacing the rubber hands. Gripper command 1 = open, 0 = closed.
 * camera ``head_cam`` on the torso link at head height approximating a RealSense D435i colour stream:
@@ -103,17 +105,23 @@ GRIPPER_KV = 10.0
 
 # Collision bits (a pair collides if (A.contype & B.conaffinity) | (B.contype & A.conaffinity)). Keeping
 # pairs that can never touch out of the broadphase matters for MJX-JAX: every candidate pair is computed
-# for every env at every substep (box-box is the expensive one).
-#   robot colliders   2 / 9   never self-collide; touch the world, objects and surfaces
-#   world / props     1 / 1   floor and generic props (envs/tasks/props.py): touch everything
-#   objects           5 / 17  movable task objects (ball, bottle): world, robot, containers, surfaces
+# for every env at every substep (box-box is the expensive one), and every candidate contact is a row of
+# the constraint problem whether it touches or not.
+#   robot colliders   2 / 9(+32)  never self-collide; touch props, objects and surfaces; the floor
+#                                 (bit 32) only for the legs unless RobotOptions.arm_floor_contacts
+#   floor            32 / 1   robot legs, objects and props (contype bit 0); never containers / surfaces
+#   world / props     1 / 1   generic props (envs/tasks/props.py): touch everything but containers
+#   objects           5 / 17  movable task objects (ball, bottle): floor, robot, containers, surfaces
 #   containers       16 / 4   goal nets, baskets: only objects
 #   surfaces          8 / 4   table tops: robot and objects, never the floor
 ROBOT_CONTYPE, ROBOT_CONAFFINITY = 2, 9
+FLOOR_BIT = 32
+FLOOR_CONTYPE, FLOOR_CONAFFINITY = FLOOR_BIT, 1
 WORLD_CONTYPE, WORLD_CONAFFINITY = 1, 1  # = envs/tasks/props.py PROP_CONTYPE/PROP_CONAFFINITY
 OBJECT_CONTYPE, OBJECT_CONAFFINITY = 5, 17
 CONTAINER_CONTYPE, CONTAINER_CONAFFINITY = 16, 4
 SURFACE_CONTYPE, SURFACE_CONAFFINITY = 8, 4
+LEG_COLLIDERS = ("left_foot", "right_foot", "left_shin", "right_shin")
 
 CAMERA_NAME = "head_cam"
 CAMERA_FOVY = 42.5
@@ -157,6 +165,17 @@ class RobotOptions:
     camera: bool = True
     iterations: int = 4
     ls_iterations: int = 8
+    # the arm colliders (forearms, palms, finger pads) touch the floor: only a fallen robot (frozen as
+    # failed) or a hand reaching below its feet does that, and it costs 8 of the 12 robot-floor pairs
+    # (28 of Kick Soccer's 59 contacts). Off: no expert rollout of the 9 tasks ever had such a contact.
+    arm_floor_contacts: bool = False
+    # MJX-only culling (C MuJoCo ignores these numerics): keep the ``max_contact_points`` deepest contacts
+    # per condim group (-1 = all), run each collision function on the ``max_geom_pairs`` pairs with the
+    # closest bounding spheres (-1 = all). Exact while the touching contacts / overlapping pairs fit:
+    # expert rollouts of the 9 tasks touched at most 27 contacts per condim group and overlapped at most
+    # 43 pairs per collision function, so 64 contacts is the default and pair culling is opt-in.
+    max_contact_points: int = 64
+    max_geom_pairs: int = -1
 
 
 _PROXY_RGBA = (0.75, 0.75, 0.78, 1.0)
@@ -286,6 +305,15 @@ def build_robot_spec(options: RobotOptions = RobotOptions()):
                           collide=True, name=f"{side}_finger_{fname}_pad", rgba=(0.9, 0.5, 0.1, 1),
                           friction=(1.5, 0.05, 0.01), condim=4)
 
+    # the floor (bit 32) collides with the legs, and with the arm colliders only when asked
+    for g in spec.geoms:
+        if g.contype == ROBOT_CONTYPE and (g.name in LEG_COLLIDERS or options.arm_floor_contacts):
+            g.conaffinity = ROBOT_CONAFFINITY | FLOOR_BIT
+    for name, value in (("max_contact_points", options.max_contact_points),
+                        ("max_geom_pairs", options.max_geom_pairs)):
+        if value >= 0:
+            spec.add_numeric(name=name, data=[float(value)])
+
     # 4. head camera: x = body -y (image right), y = up tilted forward, so it looks forward and down.
     if options.camera:
         a = math.radians(CAMERA_PITCH_DEG)
@@ -340,7 +368,7 @@ def build_robot_spec(options: RobotOptions = RobotOptions()):
 
 
 def add_floor(spec, rgba=(0.55, 0.6, 0.55, 1.0)):
-    """Ground plane (contype/conaffinity of the world) plus a light."""
+    """Ground plane (floor contact bits: robot legs, objects, props)."""
     import mujoco
 
     g = spec.worldbody.add_geom()
@@ -348,10 +376,45 @@ def add_floor(spec, rgba=(0.55, 0.6, 0.55, 1.0)):
     g.type = mujoco.mjtGeom.mjGEOM_PLANE
     g.size = [0, 0, 0.05]
     g.rgba = list(rgba)
-    g.contype, g.conaffinity = WORLD_CONTYPE, WORLD_CONAFFINITY
+    g.contype, g.conaffinity = FLOOR_CONTYPE, FLOOR_CONAFFINITY
     g.friction = [0.8, 0.02, 0.01]
     g.group = 0
     return g
+
+
+def exclude_static_pairs(spec) -> int:
+    """Exclude contacts between bodies that can never move (the world and mocap bodies, and bodies
+    welded to them without a joint): such contacts can exert no force, yet MJX-JAX computes every
+    candidate pair and carries its contacts as constraint rows at every substep (a mocap table standing
+    on the floor is 5 box-plane pairs = 20 contacts). Call on the full scene spec right before
+    ``spec.compile()``; returns the number of body pairs excluded. Physics is unchanged (C and MJX)."""
+    static = {}  # body name -> name of the static root it is welded to
+
+    def walk(b, root):
+        for c in b.bodies:
+            fixed = len(c.joints) == 0 and not c.mocap
+            if root is not None and fixed:
+                static[c.name] = root
+                walk(c, root)
+            elif c.mocap and len(c.joints) == 0:
+                static[c.name] = c.name
+                walk(c, c.name)
+            else:
+                walk(c, None)
+
+    static[spec.worldbody.name] = spec.worldbody.name
+    walk(spec.worldbody, spec.worldbody.name)
+    colliding = {b.name for b in spec.bodies if b.name in static
+                 and any(g.contype or g.conaffinity for g in b.geoms)}
+    names = sorted(colliding)
+    n = 0
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            if static[a] != static[b]:
+                e = spec.add_exclude()
+                e.bodyname1, e.bodyname2 = a, b
+                n += 1
+    return n
 
 
 @dataclasses.dataclass(frozen=True)

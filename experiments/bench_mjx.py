@@ -1,28 +1,46 @@
 """MJX closed-loop throughput vs number of envs, against C MuJoCo in a process pool (`make bench-mjx`).
 
-For each n_envs: the full closed loop of envs/rollout.py on the Kick Soccer scene (G1 + ball + goal,
-token controller with root assist, policy queries every ``exec_steps`` by the scripted expert, which
-runs the tokenizer encoder) with and without egocentric rendering at policy queries (JAX ray caster,
-``--size`` px). Reported: control steps/s (50 Hz ticks, 4 physics substeps each), physics steps/s, and
-rendered frames/s. Baseline: the same scene and controller gains stepped by C MuJoCo (``mj_step``,
-4 substeps per tick, PD targets + the same root-assist wrench in numpy, no policy, no rendering) in a
-process pool over all CPU cores — what a user would otherwise run. Ratio = MJX full loop / C MuJoCo.
+For each n_envs, with and without egocentric rendering: the full closed loop of envs/rollout.py
+(``make_rollout``: one jitted program) on the Kick Soccer scene (G1 + ball + goal, token controller with
+root assist ``--assist``, policy queries every ``exec_steps`` by the scripted expert, which runs the
+tokenizer encoder; with rendering, the JAX ray caster at ``--size`` px at every query). Reported: control
+steps/s (50 Hz ticks, 4 physics substeps each), physics steps/s, rendered frames/s.
 
-Writes a table to stdout and JSON to ``--out``. Uses argparse only (the GPU image has no tyro).
+Rendering is really measured: the expert reads privileged state, so the bench policy folds
+``1e-30 * mean(image)`` into the chunk (a no-op on the values, but XLA cannot drop the renderer as dead
+code), the rollout returns env 0's frames, whose pixel sum is reported (``frame_checksum``), and the
+XLA cost analysis of each program is recorded (``flops``): the rendering program must cost more.
+
+Baselines on the same machine, all CPU cores: (a) the same scene and gains stepped by C MuJoCo
+(``mj_step``, 4 substeps per tick, PD targets + the same root-assist wrench recomputed per substep in
+numpy, no policy, no rendering) in a process pool -- what a user would otherwise run; (b) C physics only
+(``mujoco.rollout``, C threads, constant targets, no assist, no Python per step): the C upper bound.
+Ratio = MJX full loop / (a); ``x C phys`` = MJX / (b).
+
+One call compiles every (n_envs, render) program concurrently in threads (XLA compiles in C++, so the
+compiles overlap on a many-core host), then times them one by one, then runs the CPU baselines.
+``--deadline-s`` bounds the whole run: remaining timings are skipped (and said so) and the JSON is
+written after every measurement, so a killed run still leaves its numbers.
+
+Writes ``bench_mjx.json`` and ``bench_mjx.md`` (the table) into ``--out`` (a directory). Uses argparse
+only (the GPU image has no tyro). Root assist: every row carries the ``assist`` it ran with.
 """
 
 from __future__ import annotations
 
 import argparse
+import concurrent.futures as cf
+import dataclasses
 import json
 import os
 import platform
 import time
 
 
+# ----------------------------------------------------------------------------------- C MuJoCo
 def _cpu_worker(args):
     """Step ``n`` C MuJoCo envs of the kick scene for ``ticks`` control ticks; returns wall seconds."""
-    n, ticks, seed = args
+    n, ticks, seed, assist = args
     import mujoco
     import numpy as np
 
@@ -50,62 +68,120 @@ def _cpu_worker(args):
                 pos, vel = d.qpos[0:3], d.qvel[0:3]
                 f = np.array([1500 * (0 - pos[0]) - 150 * vel[0], 1500 * (0 - pos[1]) - 150 * vel[1],
                               3000 * (g1.DEFAULT_HEIGHT - pos[2]) - 250 * vel[2] + 0.85 * mass * 9.81])
-                d.xfrc_applied[r.pelvis_body, :3] = f
-                d.xfrc_applied[r.pelvis_body, 3:] = -40 * d.qvel[3:6]
+                d.xfrc_applied[r.pelvis_body, :3] = assist * f
+                d.xfrc_applied[r.pelvis_body, 3:] = -40 * assist * d.qvel[3:6]
                 mujoco.mj_step(m, d)
     return time.perf_counter() - t0
 
 
-def bench_cpu(total_envs: int, ticks: int, procs: int) -> dict:
+def bench_cpu(total_envs: int, ticks: int, procs: int, assist: float) -> dict:
+    """(a) closed-loop C MuJoCo in a spawn process pool (one process per core)."""
     import multiprocessing as mp
 
     per = max(1, total_envs // procs)
     ctx = mp.get_context("spawn")
     with ctx.Pool(procs) as pool:
-        pool.map(_cpu_worker, [(1, 2, i) for i in range(procs)])  # warm-up: imports + model build
+        pool.map(_cpu_worker, [(1, 2, i, assist) for i in range(procs)])  # warm-up: imports + model build
         t0 = time.perf_counter()
-        pool.map(_cpu_worker, [(per, ticks, i) for i in range(procs)])
+        pool.map(_cpu_worker, [(per, ticks, i, assist) for i in range(procs)])
         wall = time.perf_counter() - t0
     n = per * procs
-    return {"envs": n, "procs": procs, "ticks": ticks, "wall_s": wall, "control_steps_per_s": n * ticks / wall,
+    return {"kind": "C MuJoCo closed loop (mj_step + numpy PD/assist per substep)", "envs": n, "procs": procs,
+            "ticks": ticks, "assist": assist, "wall_s": wall, "control_steps_per_s": n * ticks / wall,
             "physics_steps_per_s": n * ticks * 4 / wall}
 
 
-def bench_mjx(n_envs: int, n_steps: int, exec_steps: int, render_size: int) -> dict:
+def bench_cpu_physics(total_envs: int, ticks: int, threads: int) -> dict:
+    """(b) C physics only: ``mujoco.rollout`` over ``threads`` C threads, constant PD targets, no assist."""
+    import mujoco
+    import numpy as np
+    from mujoco import rollout
+
+    from envs import g1
+    from envs.tasks.base import build_sim, get_task
+
+    sim = build_sim(get_task("kick_soccer"))
+    m, r = sim.model, sim.robot
+    d = mujoco.MjData(m)
+    d.qpos[:] = sim.qpos0
+    d.ctrl[r.act_joints] = g1.DEFAULT_POSE
+    d.ctrl[r.act_fingers] = g1.GRIPPER_MAX
+    mujoco.mj_forward(m, d)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state = np.zeros(mujoco.mj_stateSize(m, spec))
+    mujoco.mj_getState(m, d, state, spec)
+    init = np.tile(state, (total_envs, 1))
+    ctrl = np.tile(d.ctrl, (total_envs, 1, 1))
+    datas = [mujoco.MjData(m) for _ in range(threads)]
+    nstep = ticks * g1.N_SUBSTEPS
+    rollout.rollout(m, datas, init, ctrl, nstep=8)  # warm-up (thread pool, allocations)
+    t0 = time.perf_counter()
+    rollout.rollout(m, datas, init, ctrl, nstep=nstep)
+    wall = time.perf_counter() - t0
+    return {"kind": "C MuJoCo physics only (mujoco.rollout, C threads)", "envs": total_envs, "threads": threads,
+            "ticks": ticks, "assist": 0.0, "wall_s": wall, "control_steps_per_s": total_envs * ticks / wall,
+            "physics_steps_per_s": total_envs * nstep / wall}
+
+
+# ----------------------------------------------------------------------------------- MJX
+def scene_info(env) -> dict:
+    """Contact budget of the benchmark scene: candidate geom pairs, contacts, constraint rows."""
+    from mujoco import mjx
+    from mujoco.mjx._src import collision_driver as cd
+
+    from envs import g1
+
+    m = env.sim.model
+    d = mjx.make_data(env.mx)
+    return {"task": env.task.name, "nv": int(m.nv), "geom_pairs": sum(len(v) for v in cd._geom_groups(m).values()),
+            "contacts": int(d._impl.contact.dist.shape[0]), "constraint_rows": int(d._impl.efc_J.shape[0]),
+            "solver": {"iterations": int(m.opt.iterations), "ls_iterations": int(m.opt.ls_iterations),
+                       "cone": int(m.opt.cone), "jacobian": int(m.opt.jacobian)},
+            "robot_options": dataclasses.asdict(g1.RobotOptions())}
+
+
+def make_program(env, params, n_envs: int, n_steps: int, exec_steps: int, renderer):
+    """The jitted closed loop for one size, lowered (not compiled yet)."""
     import jax
 
-    from envs import tokenizer as tok
-    from envs.env import Env
     from envs.experts import kick_soccer as expert
-    from envs.render import Renderer
     from envs.rollout import make_rollout
 
-    env = Env("kick_soccer")
-    params = tok.load()
-    renderer = Renderer.create(env.sim.model, render_size, render_size) if render_size else None
-
     def policy(p, obs, rng):
-        # the expert reads privileged state, not pixels: make the chunk depend on the image so XLA cannot
-        # drop the rendering as dead code (a vision policy consumes it the same way)
         chunk = expert.policy(p, obs, rng)
-        if "image" in obs:
-            chunk = chunk + 0.0 * obs["image"].astype(chunk.dtype).mean()
+        if "image" in obs:  # consume every pixel (see module docstring); 1e-30 keeps the values unchanged
+            chunk = chunk + 1e-30 * obs["image"].astype(chunk.dtype).mean()
         return chunk
 
-    run = make_rollout(policy, "kick_soccer", n_envs, n_steps, exec_steps, env=env, renderer=renderer,
-                       micro_batch=min(n_envs, 4096))
+    run = make_rollout(policy, env.task, n_envs, n_steps, exec_steps, env=env, renderer=renderer,
+                       micro_batch=min(n_envs, 4096), n_video=1 if renderer is not None else 0)
+    return run.lower(params, jax.random.PRNGKey(0))
+
+
+def time_program(compiled, params, n_envs, n_steps, exec_steps, render, min_s: float = 1.0) -> dict:
+    import jax
+    import numpy as np
+
     t0 = time.perf_counter()
-    jax.block_until_ready(run(params, jax.random.PRNGKey(0)))
-    compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(run(params, jax.random.PRNGKey(1)))
-    wall = time.perf_counter() - t0
+    out = jax.block_until_ready(compiled(params, jax.random.PRNGKey(1)))  # first run: allocations
+    first_s = time.perf_counter() - t0
+    walls = []
+    while not walls or (sum(walls) < min_s and len(walls) < 3):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(compiled(params, jax.random.PRNGKey(2 + len(walls))))
+        walls.append(time.perf_counter() - t0)
+    wall = min(walls)
     queries = -(-n_steps // exec_steps)
-    res = {"n_envs": n_envs, "n_steps": n_steps, "render": render_size, "compile_s": compile_s, "wall_s": wall,
-           "control_steps_per_s": n_envs * n_steps / wall, "physics_steps_per_s": n_envs * n_steps * 4 / wall,
-           "nan_envs": int(out["nan"].sum()), "fell": int(out["fell"].sum())}
-    if render_size:
+    res = {"n_envs": n_envs, "n_steps": n_steps, "render": render, "first_run_s": first_s, "wall_s": wall,
+           "reps": len(walls), "control_steps_per_s": n_envs * n_steps / wall,
+           "physics_steps_per_s": n_envs * n_steps * 4 / wall,
+           "nan_envs": int(np.asarray(out["nan"]).sum()), "fell": int(np.asarray(out["fell"]).sum()),
+           "success": int(np.asarray(out["success"]).sum())}
+    if render:
+        frames = np.asarray(out["frames"])
         res["frames_per_s"] = n_envs * queries / wall
+        res["frame_checksum"] = int(frames.astype(np.int64).sum())
+        res["frame_std"] = float(frames.std())
     return res
 
 
@@ -130,71 +206,170 @@ def bench_sonic_decoder(n_envs: int, iters: int = 20) -> dict:
     return {"n_envs": n_envs, "params": int(n_params), "ms_per_call": dt * 1e3, "decodes_per_s": n_envs / dt}
 
 
+# ----------------------------------------------------------------------------------- report
+def table(rows, cpu, cpu_phys) -> str:
+    ref = cpu["control_steps_per_s"] if cpu else None
+    refp = cpu_phys["control_steps_per_s"] if cpu_phys else None
+    lines = ["| n_envs | rendering | control steps/s | physics steps/s | frames/s | compile s | x C MuJoCo "
+             "| x C phys | assist |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        rend = f"{r['render']}x{r['render']}" if r["render"] else "off"
+        if "error" in r or "skipped" in r:
+            why = r.get("error") or r.get("skipped")
+            lines.append(f"| {r['n_envs']} | {rend} | {why[:80]} | | | | | | {r['assist']} |")
+            continue
+        x = f"{r['control_steps_per_s'] / ref:.1f}" if ref else "-"
+        xp = f"{r['control_steps_per_s'] / refp:.1f}" if refp else "-"
+        fps = f"{r['frames_per_s']:,.0f}" if "frames_per_s" in r else "-"
+        lines.append(f"| {r['n_envs']} | {rend} | {r['control_steps_per_s']:,.0f} | {r['physics_steps_per_s']:,.0f} "
+                     f"| {fps} | {r.get('compile_s', float('nan')):.0f} | {x} | {xp} | {r['assist']} |")
+    for c in (cpu, cpu_phys):
+        if c:
+            who = f"{c.get('procs', c.get('threads'))} {'procs' if 'procs' in c else 'threads'}"
+            lines.append(f"| {c['kind']}, {who}, {c['envs']} envs | off | {c['control_steps_per_s']:,.0f} | "
+                         f"{c['physics_steps_per_s']:,.0f} | - | - | - | - | {c['assist']} |")
+    return "\n".join(lines)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--envs", default="256,1024,4096,8192")
-    ap.add_argument("--no-render-envs", default="1024,8192", help="sizes also measured without rendering")
+    ap.add_argument("--envs", default="256,1024,4096,8192,16384")
+    ap.add_argument("--render", default="both", choices=["both", "on", "off"])
     ap.add_argument("--steps", type=int, default=64, help="control steps per timed rollout")
     ap.add_argument("--exec-steps", type=int, default=8)
     ap.add_argument("--size", type=int, default=64, help="render resolution (square)")
+    ap.add_argument("--assist", type=float, default=1.0, help="root-assist strength (reported with every row)")
+    ap.add_argument("--compile-workers", type=int, default=0, help="concurrent compiles (0 = all programs)")
     ap.add_argument("--cpu-envs", type=int, default=0, help="C MuJoCo envs (0 = 8 per core)")
-    ap.add_argument("--cpu-ticks", type=int, default=100)
-    ap.add_argument("--budget-s", type=float, default=1e9, help="skip remaining MJX sizes after this much time")
+    ap.add_argument("--cpu-ticks", type=int, default=50)
     ap.add_argument("--skip-cpu", action="store_true")
-    ap.add_argument("--out", default="runs/bench_mjx.json")
+    ap.add_argument("--deadline-s", type=float, default=1e9,
+                    help="skip remaining MJX timings past this many seconds (CPU baselines still run)")
+    ap.add_argument("--out", default="runs/bench_mjx", help="output directory (bench_mjx.json, bench_mjx.md)")
     a = ap.parse_args(argv)
 
     import jax
 
-    from envs.render import warp_status
+    from envs import controller as ctl
+    from envs import tokenizer as tok
+    from envs.env import Env
+    from envs.render import Renderer, warp_status
 
     t_start = time.perf_counter()
+    os.makedirs(a.out, exist_ok=True)
+    json_path, md_path = os.path.join(a.out, "bench_mjx.json"), os.path.join(a.out, "bench_mjx.md")
     dev = jax.devices()[0]
     info = {"device": getattr(dev, "device_kind", str(dev)), "backend": jax.default_backend(),
             "cpu_cores": os.cpu_count(), "jax": jax.__version__, "python": platform.python_version(),
-            "warp_renderer": warp_status(), "date": time.strftime("%Y-%m-%d")}
-    print(json.dumps(info), flush=True)
-    rows = []
-    sizes = [int(x) for x in a.envs.split(",") if x]
-    plain = {int(x) for x in a.no_render_envs.split(",") if x}
-    for n in sizes:
-        for size in ([a.size] if a.size else []) + ([0] if n in plain or not a.size else []):
-            if time.perf_counter() - t_start > a.budget_s:
-                print(f"budget reached: skipping n_envs={n} render={size}", flush=True)
-                continue
-            try:
-                r = bench_mjx(n, a.steps, a.exec_steps, size)
-            except Exception as e:  # noqa: BLE001 - record OOM etc. and go on
-                r = {"n_envs": n, "render": size, "error": f"{type(e).__name__}: {str(e)[:300]}"}
-            print(json.dumps(r), flush=True)
-            rows.append(r)
+            "warp_renderer": warp_status(), "date": time.strftime("%Y-%m-%d %H:%M"), "assist": a.assist,
+            "steps": a.steps, "exec_steps": a.exec_steps, "size": a.size}
     try:
-        sonic = bench_sonic_decoder(max(sizes) if sizes else 1024)
+        import mujoco
+
+        info["mujoco"] = mujoco.__version__
+    except ImportError:
+        pass
+    env = Env("kick_soccer", controller=ctl.TokenController(cfg=ctl.ControllerConfig(assist=a.assist)))
+    info["scene"] = scene_info(env)
+    print(json.dumps(info), flush=True)
+    params = tok.load()
+    renderer = Renderer.create(env.sim.model, a.size, a.size)
+    sizes = [int(x) for x in a.envs.split(",") if x]
+    modes = {"both": [a.size, 0], "on": [a.size], "off": [0]}[a.render]
+    configs = [(n, r) for n in sizes for r in modes]
+    state = {"info": info, "mjx": [], "cpu": None, "cpu_physics": None, "sonic_decoder": None}
+
+    def dump():
+        with open(json_path, "w") as f:
+            json.dump(state, f, indent=2)
+
+    # 1. lower every program (tracing is Python: sequential), compile them concurrently in threads, and
+    #    time each one as soon as it is compiled (largest sizes first: a deadline cuts the small ones)
+    configs.sort(key=lambda c: (-c[0], c[1] == 0))
+    lowered = {}
+    for n, r in configs:
+        lowered[(n, r)] = make_program(env, params, n, a.steps, a.exec_steps, renderer if r else None)
+    print(f"lowered {len(lowered)} programs in {time.perf_counter() - t_start:.0f} s", flush=True)
+
+    def compile_one(key):
+        t0 = time.perf_counter()
+        return lowered[key].compile(), time.perf_counter() - t0
+
+    workers = a.compile_workers or len(configs)
+    pool = cf.ThreadPoolExecutor(max_workers=workers)
+    futs = {k: pool.submit(compile_one, k) for k in configs}
+    t_compile = time.perf_counter()
+    for n, r in configs:
+        base = {"n_envs": n, "render": r, "assist": a.assist}
+        left = a.deadline_s - (time.perf_counter() - t_start)
+        try:
+            c, cs = futs[(n, r)].result(timeout=max(left, 0.0))
+        except cf.TimeoutError:
+            row = {**base, "skipped": f"deadline {a.deadline_s:.0f} s reached (not compiled/timed)"}
+        except Exception as e:  # noqa: BLE001 - e.g. out of memory at a large size: record, go on
+            row = {**base, "error": f"compile: {type(e).__name__}: {str(e)[:300]}"}
+        else:
+            print(f"compiled n_envs={n} render={r} in {cs:.0f} s", flush=True)
+            if time.perf_counter() - t_start > a.deadline_s:
+                row = {**base, "skipped": f"deadline {a.deadline_s:.0f} s reached (compiled, not timed)"}
+            else:
+                try:
+                    row = {**base, **time_program(c, params, n, a.steps, a.exec_steps, r), "compile_s": cs}
+                    cost = c.cost_analysis()
+                    cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+                    row["flops"] = float((cost or {}).get("flops", float("nan")))
+                except Exception as e:  # noqa: BLE001 - OOM at run time
+                    row = {**base, "error": f"{type(e).__name__}: {str(e)[:300]}"}
+            del c
+        print(json.dumps(row), flush=True)
+        state["mjx"].append(row)
+        dump()
+    info["compile_and_time_wall_s"] = time.perf_counter() - t_compile
+    pool.shutdown(wait=False, cancel_futures=True)
+    lowered.clear()
+    # rendering must cost something: same size with and without rendering
+    for n in sizes:
+        on = next((r for r in state["mjx"] if r["n_envs"] == n and r["render"] and "flops" in r), None)
+        off = next((r for r in state["mjx"] if r["n_envs"] == n and not r["render"] and "flops" in r), None)
+        if on and off:
+            on["render_flops_extra"] = on["flops"] - off["flops"]
+            if not on["flops"] > off["flops"]:
+                print(f"WARNING n_envs={n}: the rendering program is not more expensive than the plain one "
+                      f"({on['flops']:.3g} vs {off['flops']:.3g} flops): was the renderer dropped?", flush=True)
+
+    try:
+        state["sonic_decoder"] = bench_sonic_decoder(max(sizes) if sizes else 1024)
     except Exception as e:  # noqa: BLE001
-        sonic = {"error": f"{type(e).__name__}: {str(e)[:200]}"}
-    print(json.dumps({"sonic_decoder": sonic}), flush=True)
-    cpu = None
+        state["sonic_decoder"] = {"error": f"{type(e).__name__}: {str(e)[:200]}"}
+    print(json.dumps({"sonic_decoder": state["sonic_decoder"]}), flush=True)
+    dump()
+
+    # 3. CPU baselines on every core of this machine
     if not a.skip_cpu:
         procs = os.cpu_count() or 1
-        cpu = bench_cpu(a.cpu_envs or 8 * procs, a.cpu_ticks, procs)
-        print(json.dumps({"cpu": cpu}), flush=True)
-    print("\n| n_envs | render | control steps/s | physics steps/s | frames/s | compile s | x C MuJoCo |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
-    for r in rows:
-        if "error" in r:
-            print(f"| {r['n_envs']} | {r['render']} | error: {r['error'][:60]} | | | | |")
-            continue
-        ratio = r["control_steps_per_s"] / cpu["control_steps_per_s"] if cpu else float("nan")
-        fps = f"{r['frames_per_s']:.0f}" if "frames_per_s" in r else "-"
-        print(f"| {r['n_envs']} | {r['render'] or 'off'} | {r['control_steps_per_s']:.0f} | "
-              f"{r['physics_steps_per_s']:.0f} | {fps} | {r['compile_s']:.0f} | {ratio:.1f} |")
-    if cpu:
-        print(f"| C MuJoCo x{cpu['procs']} procs ({cpu['envs']} envs) | off | {cpu['control_steps_per_s']:.0f} | "
-              f"{cpu['physics_steps_per_s']:.0f} | - | - | 1.0 |")
-    os.makedirs(os.path.dirname(a.out) or ".", exist_ok=True)
-    with open(a.out, "w") as f:
-        json.dump({"info": info, "mjx": rows, "cpu": cpu, "sonic_decoder": sonic}, f, indent=2)
-    print(f"wrote {a.out}", flush=True)
+        n_cpu = a.cpu_envs or 8 * procs
+        for key, fn in (("cpu", lambda: bench_cpu(n_cpu, a.cpu_ticks, procs, a.assist)),
+                        ("cpu_physics", lambda: bench_cpu_physics(n_cpu, a.cpu_ticks, procs))):
+            try:
+                state[key] = fn()
+            except Exception as e:  # noqa: BLE001
+                state[key] = None
+                print(f"{key} baseline failed: {type(e).__name__}: {e}", flush=True)
+            print(json.dumps({key: state[key]}), flush=True)
+            dump()
+    md = table(state["mjx"], state["cpu"], state["cpu_physics"])
+    sc = info["scene"]
+    head = (f"{info['device']} ({info['cpu_cores']} CPU cores), jax {info['jax']}, {info['date']}; scene "
+            f"{sc['task']}: {sc['geom_pairs']} geom pairs, {sc['contacts']} contacts, {sc['constraint_rows']} "
+            f"constraint rows; root assist {a.assist}; {a.steps} control steps, policy every {a.exec_steps}\n\n")
+    with open(md_path, "w") as f:
+        f.write(head + md + "\n")
+    print("\n" + head + md, flush=True)
+    info["total_s"] = time.perf_counter() - t_start
+    dump()
+    print(f"wrote {json_path} and {md_path} ({info['total_s']:.0f} s)", flush=True)
+    if any(not f.done() for f in futs.values()):
+        os._exit(0)  # compiles still running past the deadline: do not wait for them
 
 
 if __name__ == "__main__":

@@ -67,3 +67,64 @@ def test_data_registry_uses_this_spec():
     spec = transforms.get_embodiment("g1_sim")
     assert not transforms.is_provisional("g1_sim") and spec.slot == g1_spec.SLOT
     assert [p.norm for p in spec.state] == [p[2] for p in g1_spec.STATE_PARTS]
+
+
+def _pairs(model):
+    """The candidate geom pairs MJX-JAX computes at every substep (names)."""
+    from mujoco.mjx._src import collision_driver as cd
+
+    name = lambda g: mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g)  # noqa: E731
+    return {(name(a), name(b)) for v in cd._geom_groups(model).values() for a, b, _ in v}
+
+
+def test_collision_filter_and_mjx_culling_options():
+    from envs.tasks.base import get_task
+
+    def scene(options, exclude=False, task="pnp_bottle"):
+        spec = g1.build_robot_spec(options)
+        g1.add_floor(spec)
+        get_task(task).build_scene(spec)
+        n = g1.exclude_static_pairs(spec) if exclude else 0
+        return spec.compile(), n
+
+    full, _ = scene(g1.RobotOptions(arm_floor_contacts=True, max_contact_points=-1))
+    pairs = _pairs(full)
+    robot = {"left_foot", "right_foot", "left_shin", "right_shin", "left_forearm", "right_forearm", "left_palm",
+             "right_palm"} | {f"{s}_finger_{f}_pad" for s in ("left", "right") for f in ("a", "b")}
+    assert not any(a in robot and b in robot for a, b in pairs)  # no robot self-collision
+    floor = {b if a == "floor" else a for a, b in pairs if "floor" in (a, b)}
+    assert robot <= floor and "bottle" in floor
+    assert not any(n.startswith(("basket", "table_top")) for n in floor)  # containers / surfaces skip the floor
+
+    legs_only, _ = scene(g1.RobotOptions())  # default: only the legs touch the floor
+    floor2 = {b if a == "floor" else a for a, b in _pairs(legs_only) if "floor" in (a, b)}
+    assert floor2 == (floor - robot) | set(g1.LEG_COLLIDERS)
+    assert _pairs(legs_only) - {p for p in pairs if "floor" in p} <= pairs
+
+    # static-static pairs (a mocap stool's legs on the floor, the trash can next to it) are excluded,
+    # nothing else
+    full, _ = scene(g1.RobotOptions(), task="toss_garbage")
+    pairs = _pairs(full)
+    ex, n = scene(g1.RobotOptions(), exclude=True, task="toss_garbage")
+    static = {mujoco.mj_id2name(full, mujoco.mjtObj.mjOBJ_GEOM, g) for g in range(full.ngeom)
+              if full.body_dofnum[full.body_rootid[full.geom_bodyid[g]]] == 0}
+    assert n > 0 and _pairs(ex) == {(a, b) for a, b in pairs if not (a in static and b in static)}
+    assert len(_pairs(ex)) < len(pairs)
+    # ... and C MuJoCo physics does not change: those contacts can exert no force
+    traj = []
+    for mm in (full, ex):
+        d = mujoco.MjData(mm)
+        idx = g1.robot_index(mm)
+        d.qpos[:] = g1.default_qpos(mm, idx)
+        d.ctrl[idx.act_joints] = g1.DEFAULT_POSE
+        for _ in range(100):
+            mujoco.mj_step(mm, d)
+        traj.append(d.qpos.copy())
+    np.testing.assert_allclose(traj[0], traj[1], atol=1e-6)
+
+    # MJX numerics: C MuJoCo ignores them, MJX caps the contacts it carries per condim group
+    from mujoco.mjx._src import collision_driver as cd
+
+    capped, _ = scene(g1.RobotOptions(max_contact_points=8, max_geom_pairs=4))
+    dims = cd.make_condim(capped)
+    assert len(dims) < len(cd.make_condim(full)) and max(np.bincount(dims)) == 8
