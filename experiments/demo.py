@@ -51,7 +51,7 @@ class DemoArgs:
 class Timings:
     def __init__(self):
         self.t0 = time.perf_counter()
-        self.rows: list[tuple[str, float, float, str]] = []  # name, start offset, wall, lane
+        self.rows: list[tuple[str, float, float, str, float]] = []  # name, start offset, wall, lane, cpu
         self.lock = threading.Lock()
 
     def run(self, name: str, cmd: list[str], env: dict, lane: str = "main", log=None) -> None:
@@ -59,18 +59,20 @@ class Timings:
         head = f"\n=== demo phase: {name} ({lane}) ===\n$ {' '.join(cmd)}"
         if log is None:
             print(head, flush=True)
-            proc = subprocess.run(cmd, env=env)
+            proc = subprocess.Popen(cmd, env=env)
         else:
             log.write(head + "\n")
             log.flush()
-            proc = subprocess.run(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
-        dt = time.perf_counter() - start
+            proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
+        _, status, usage = os.wait4(proc.pid, 0)  # the phase's own CPU seconds (user + system)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        dt, cpu = time.perf_counter() - start, usage.ru_utime + usage.ru_stime
         with self.lock:
-            self.rows.append((name, start - self.t0, dt, lane))
+            self.rows.append((name, start - self.t0, dt, lane, cpu))
         if proc.returncode != 0:
             raise SystemExit(f"demo phase {name!r} failed with exit code {proc.returncode} after {dt:.1f}s"
                              + (f" (log: {log.name})" if log is not None else ""))
-        print(f"=== {name} ({lane}): {dt:.1f}s ===", flush=True)
+        print(f"=== {name} ({lane}): {dt:.1f}s wall, {cpu:.0f} CPU-s ===", flush=True)
 
 
 def phases(args: DemoArgs) -> tuple[list[tuple[str, list[str]]], list[tuple[str, list[str]]]]:
@@ -165,10 +167,13 @@ def main(argv: list[str] | None = None) -> None:
           f"same seeds, {args.eval_steps or 'episode-length'} control steps)\n")
     print(summary_table(out))
     print(f"\nreports, plots and videos: {out}/eval/{{policy,expert,random}}/")
-    print("\n| phase | lane | start (s) | wall time (s) |\n|---|---|---|---|")
-    for name, start, dt, lane in sorted(tm.rows, key=lambda r: r[1]):
-        print(f"| {name} | {lane} | {start:.0f} | {dt:.1f} |")
-    print(f"| total | | | {total:.1f} |")
+    load = os.getloadavg()
+    print(f"\n(CPU-s: the phase's user + system seconds on all cores; machine load average at the end "
+          f"{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} on {os.cpu_count()} cores)")
+    print("\n| phase | lane | start (s) | wall time (s) | CPU-s |\n|---|---|---|---|---|")
+    for name, start, dt, lane, cpu in sorted(tm.rows, key=lambda r: r[1]):
+        print(f"| {name} | {lane} | {start:.0f} | {dt:.1f} | {cpu:.0f} |")
+    print(f"| total | | | {total:.1f} | {sum(r[4] for r in tm.rows):.0f} |")
 
 
 if __name__ == "__main__":
