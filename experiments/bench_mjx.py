@@ -40,14 +40,14 @@ import time
 # ----------------------------------------------------------------------------------- C MuJoCo
 def _cpu_worker(args):
     """Step ``n`` C MuJoCo envs of the kick scene for ``ticks`` control ticks; returns wall seconds."""
-    n, ticks, seed, assist = args
+    n, ticks, seed, assist, opts = args
     import mujoco
     import numpy as np
 
     from envs import g1
     from envs.tasks.base import build_sim, get_task
 
-    sim = build_sim(get_task("kick_soccer"))
+    sim = build_sim(get_task("kick_soccer"), g1.RobotOptions(**opts))
     m = sim.model
     r = sim.robot
     rng = np.random.default_rng(seed)
@@ -74,16 +74,16 @@ def _cpu_worker(args):
     return time.perf_counter() - t0
 
 
-def bench_cpu(total_envs: int, ticks: int, procs: int, assist: float) -> dict:
+def bench_cpu(total_envs: int, ticks: int, procs: int, assist: float, opts: dict) -> dict:
     """(a) closed-loop C MuJoCo in a spawn process pool (one process per core)."""
     import multiprocessing as mp
 
     per = max(1, total_envs // procs)
     ctx = mp.get_context("spawn")
     with ctx.Pool(procs) as pool:
-        pool.map(_cpu_worker, [(1, 2, i, assist) for i in range(procs)])  # warm-up: imports + model build
+        pool.map(_cpu_worker, [(1, 2, i, assist, opts) for i in range(procs)])  # warm-up: imports, model build
         t0 = time.perf_counter()
-        pool.map(_cpu_worker, [(per, ticks, i, assist) for i in range(procs)])
+        pool.map(_cpu_worker, [(per, ticks, i, assist, opts) for i in range(procs)])
         wall = time.perf_counter() - t0
     n = per * procs
     return {"kind": "C MuJoCo closed loop (mj_step + numpy PD/assist per substep)", "envs": n, "procs": procs,
@@ -91,7 +91,7 @@ def bench_cpu(total_envs: int, ticks: int, procs: int, assist: float) -> dict:
             "physics_steps_per_s": n * ticks * 4 / wall}
 
 
-def bench_cpu_physics(total_envs: int, ticks: int, threads: int) -> dict:
+def bench_cpu_physics(total_envs: int, ticks: int, threads: int, opts: dict) -> dict:
     """(b) C physics only: ``mujoco.rollout`` over ``threads`` C threads, constant PD targets, no assist."""
     import mujoco
     import numpy as np
@@ -100,7 +100,7 @@ def bench_cpu_physics(total_envs: int, ticks: int, threads: int) -> dict:
     from envs import g1
     from envs.tasks.base import build_sim, get_task
 
-    sim = build_sim(get_task("kick_soccer"))
+    sim = build_sim(get_task("kick_soccer"), g1.RobotOptions(**opts))
     m, r = sim.model, sim.robot
     d = mujoco.MjData(m)
     d.qpos[:] = sim.qpos0
@@ -124,7 +124,7 @@ def bench_cpu_physics(total_envs: int, ticks: int, threads: int) -> dict:
 
 
 # ----------------------------------------------------------------------------------- MJX
-def scene_info(env) -> dict:
+def scene_info(env, opts: dict) -> dict:
     """Contact budget of the benchmark scene: candidate geom pairs, contacts, constraint rows."""
     from mujoco import mjx
     from mujoco.mjx._src import collision_driver as cd
@@ -137,7 +137,7 @@ def scene_info(env) -> dict:
             "contacts": int(d._impl.contact.dist.shape[0]), "constraint_rows": int(d._impl.efc_J.shape[0]),
             "solver": {"iterations": int(m.opt.iterations), "ls_iterations": int(m.opt.ls_iterations),
                        "cone": int(m.opt.cone), "jacobian": int(m.opt.jacobian)},
-            "robot_options": dataclasses.asdict(g1.RobotOptions())}
+            "robot_options": dataclasses.asdict(g1.RobotOptions(**opts))}
 
 
 def make_program(env, params, n_envs: int, n_steps: int, exec_steps: int, renderer):
@@ -239,6 +239,9 @@ def main(argv=None):
     ap.add_argument("--exec-steps", type=int, default=8)
     ap.add_argument("--size", type=int, default=64, help="render resolution (square)")
     ap.add_argument("--assist", type=float, default=1.0, help="root-assist strength (reported with every row)")
+    ap.add_argument("--ls-iterations", type=int, default=None, help="override RobotOptions.ls_iterations")
+    ap.add_argument("--max-contact-points", type=int, default=None, help="override RobotOptions (-1 = all)")
+    ap.add_argument("--arm-floor-contacts", action="store_true", help="arms collide with the floor (old scene)")
     ap.add_argument("--compile-workers", type=int, default=0, help="concurrent compiles (0 = all programs)")
     ap.add_argument("--cpu-envs", type=int, default=0, help="C MuJoCo envs (0 = 8 per core)")
     ap.add_argument("--cpu-ticks", type=int, default=50)
@@ -251,9 +254,11 @@ def main(argv=None):
     import jax
 
     from envs import controller as ctl
+    from envs import g1
     from envs import tokenizer as tok
     from envs.env import Env
     from envs.render import Renderer, warp_status
+    from envs.tasks.base import build_sim, get_task
 
     t_start = time.perf_counter()
     os.makedirs(a.out, exist_ok=True)
@@ -269,8 +274,13 @@ def main(argv=None):
         info["mujoco"] = mujoco.__version__
     except ImportError:
         pass
-    env = Env("kick_soccer", controller=ctl.TokenController(cfg=ctl.ControllerConfig(assist=a.assist)))
-    info["scene"] = scene_info(env)
+    opts = {k: v for k, v in (("ls_iterations", a.ls_iterations), ("max_contact_points", a.max_contact_points))
+            if v is not None}
+    if a.arm_floor_contacts:
+        opts["arm_floor_contacts"] = True
+    sim = build_sim(get_task("kick_soccer"), g1.RobotOptions(**opts))
+    env = Env(sim.task, sim=sim, controller=ctl.TokenController(cfg=ctl.ControllerConfig(assist=a.assist)))
+    info["scene"] = scene_info(env, opts)
     print(json.dumps(info), flush=True)
     params = tok.load()
     renderer = Renderer.create(env.sim.model, a.size, a.size)
@@ -295,7 +305,7 @@ def main(argv=None):
         t0 = time.perf_counter()
         return lowered[key].compile(), time.perf_counter() - t0
 
-    workers = a.compile_workers or len(configs)
+    workers = a.compile_workers or max(1, len(configs))
     pool = cf.ThreadPoolExecutor(max_workers=workers)
     futs = {k: pool.submit(compile_one, k) for k in configs}
     t_compile = time.perf_counter()
@@ -348,8 +358,8 @@ def main(argv=None):
     if not a.skip_cpu:
         procs = os.cpu_count() or 1
         n_cpu = a.cpu_envs or 8 * procs
-        for key, fn in (("cpu", lambda: bench_cpu(n_cpu, a.cpu_ticks, procs, a.assist)),
-                        ("cpu_physics", lambda: bench_cpu_physics(n_cpu, a.cpu_ticks, procs))):
+        for key, fn in (("cpu", lambda: bench_cpu(n_cpu, a.cpu_ticks, procs, a.assist, opts)),
+                        ("cpu_physics", lambda: bench_cpu_physics(n_cpu, a.cpu_ticks, procs, opts))):
             try:
                 state[key] = fn()
             except Exception as e:  # noqa: BLE001
@@ -361,7 +371,8 @@ def main(argv=None):
     sc = info["scene"]
     head = (f"{info['device']} ({info['cpu_cores']} CPU cores), jax {info['jax']}, {info['date']}; scene "
             f"{sc['task']}: {sc['geom_pairs']} geom pairs, {sc['contacts']} contacts, {sc['constraint_rows']} "
-            f"constraint rows; root assist {a.assist}; {a.steps} control steps, policy every {a.exec_steps}\n\n")
+            f"constraint rows; root assist {a.assist}; {a.steps} control steps, policy every {a.exec_steps}; "
+            f"robot options {opts or 'default'}\n\n")
     with open(md_path, "w") as f:
         f.write(head + md + "\n")
     print("\n" + head + md, flush=True)
