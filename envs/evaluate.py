@@ -257,16 +257,8 @@ def evaluate_tasks(tasks, policy_kind: str, *, n_envs: int, n_steps: int, exec_s
         return []
 
     results = []
-    if wam_policy is not None:  # compile the shared policy query now, while the worker compiles task 1
-        t0 = time.time()
-        # jax arrays like the observe program's outputs (numpy inputs would be a second jit cache entry)
-        dummy = {"image": jnp.zeros((n_envs, h, w, 3), jnp.uint8),
-                 "proprio": jnp.zeros((n_envs, wam_policy.raw_state_dim), jnp.float32)}
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="mjx-compile") as pool:
         futures = [pool.submit(prepare, t) for t in tasks]  # compiled in order, ahead of the runs
-        if wam_policy is not None:
-            jax.block_until_ready(query_for(tasks[0])(pparams, dummy, jax.random.PRNGKey(0)))
-            log(f"policy query compiled once for {len(tasks)} tasks ({time.time() - t0:.0f} s)")
         for name, fut in zip(tasks, futures, strict=True):
             sr, q = fut.result()
             t0 = time.time()
