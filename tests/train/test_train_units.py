@@ -182,3 +182,33 @@ def test_grad_accumulation_and_ema_match_the_full_batch_step():
     e, p3, q0 = (np.asarray(s3.ema["video"]["kernel"]), np.asarray(s3.params["video"]["kernel"]),
                  p0["video"]["kernel"])
     assert np.abs(e - q0).max() < np.abs(p3 - q0).max() and not np.array_equal(e, q0)
+
+
+def test_init_from_checkpoint_skips_random_init_and_seeds_ema_with_loaded_params(tmp_path):
+    """--train.init-from a checkpoint dir: params are the checkpoint's, step 0, and the EMA starts at the
+    loaded params (not at a random init that the load then overwrites)."""
+    import dataclasses
+
+    from wam_jax.train.checkpoint import Checkpointer
+    from wam_jax.train.loop import Trainer
+
+    cfg = configs.tiny()
+    cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, ema_decay=0.9))
+    mesh = sharding.make_mesh(configs.MeshConfig(data=1, fsdp=1), jax.devices()[:1])
+    table = jnp.zeros((3, cfg.model.text.max_tokens), jnp.int32)
+    spec = jax.ShapeDtypeStruct(table.shape, table.dtype)
+    src = Trainer(cfg, 2, mesh, spec, model=_LinearWAM())
+    st = src.init(jax.random.PRNGKey(0))
+    st = st.replace(params=jax.tree.map(lambda p: p + 1.0, st.params), step=jnp.asarray(7, jnp.int32))
+    ck = Checkpointer(tmp_path / "s1", async_save=False)
+    ck.save(7, st, meta={"stage": 1})
+    ck.close()
+    dst = Trainer(cfg, 3, mesh, spec, model=_LinearWAM())
+    new = dst.init_from(str(tmp_path / "s1"), jax.random.PRNGKey(1))
+    assert int(new.step) == 0
+    for a, b in zip(jax.tree.leaves(new.params), jax.tree.leaves(st.params), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert set(new.ema) == {"video", "motion"}
+    np.testing.assert_array_equal(np.asarray(new.ema["video"]["kernel"]), np.asarray(st.params["video"]["kernel"]))
+    with pytest.raises(FileNotFoundError, match="init-from"):
+        dst.init_from(str(tmp_path / "missing"), jax.random.PRNGKey(1))

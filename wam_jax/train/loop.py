@@ -125,6 +125,7 @@ class Trainer:
             return boxed, state_from(boxed, rng)
 
         self._init_state = init_state
+        self._state_from_params = lambda params, rng: state_lib.create(params, self.tx, rng, ema_groups=ema_groups)
         boxed, abstract = jax.eval_shape(init_both, jax.random.PRNGKey(0))
         self.param_logical = boxed
         p_sh = sharding.param_shardings(boxed, mesh, min_bytes=cfg.mesh.min_shard_bytes)
@@ -144,15 +145,30 @@ class Trainer:
         """Fresh state, created directly with its shardings."""
         return jax.jit(self._init_state, out_shardings=self.state_shardings)(rng)
 
-    def load_params(self, source: str, state: state_lib.TrainState) -> state_lib.TrainState:
-        """Replace params from ``--train.init-from``: comma-separated sources, applied in order.
+    def init_from(self, source: str, rng) -> state_lib.TrainState:
+        """Fresh state (step 0, new optimizer state) whose params come from ``--train.init-from``:
+        comma-separated sources, applied in order.
 
         * a previous stage's checkpoint dir (``train.workdir`` of stage 1/2): ALL params;
         * a Cosmos-Predict2.5 DiT checkpoint file (.safetensors/.pt, official or diffusers layout): ``video``;
         * a Wan2.1 VAE checkpoint file: ``vae``.
+
+        When the first source is a checkpoint dir the random init is skipped altogether (it would be
+        overwritten: compiling it is most of a small run's start-up); otherwise the groups no file covers
+        keep a fresh random init. The optimizer state and the EMA (if on) are built from the loaded
+        params, so an EMA starts at the previous stage's weights, not at the random init.
         """
-        params = dict(state.params)
-        for src in [x for x in source.split(",") if x]:
+        sources = [x for x in source.split(",") if x]
+        if sources and (Path(sources[0]) / ckpt_lib.CKPT_SUBDIR).is_dir():
+            params = {}
+        else:
+            params = dict(self.init(rng).params)
+        params = self._load_params(sources, params)
+        return jax.jit(self._state_from_params, out_shardings=self.state_shardings, donate_argnums=0)(params, rng)
+
+    def _load_params(self, sources: list[str], params: dict) -> dict:
+        params = dict(params)
+        for src in sources:
             path = Path(src)
             if (path / ckpt_lib.CKPT_SUBDIR).is_dir():
                 ck = ckpt_lib.Checkpointer(path, read_only=True, async_save=False)
@@ -174,7 +190,7 @@ class Trainer:
                     f"--train.init-from {src}: neither a wam_jax checkpoint dir (no {ckpt_lib.CKPT_SUBDIR}/ inside) "
                     "nor a Cosmos DiT / Wan VAE checkpoint file; pass the previous stage's train.workdir or the "
                     "torch checkpoint files (comma-separated)")
-        return state.replace(params=params)
+        return params
 
     def jitted(self, batch_spec: Mapping[str, Any]):
         spec = {k: (tuple(v.shape), str(v.dtype)) for k, v in batch_spec.items()}
@@ -267,10 +283,11 @@ def run_stage(cfg: configs.Config, stage: int, *, data_factory: Callable | None 
         data_iter.set_state(data_state)
         print(f"[train] resumed stage {stage} from {workdir} at step {int(state.step)}", flush=True)
     else:
-        state = trainer.init(jax.random.PRNGKey(tc.seed))
         if tc.init_from:
-            state = trainer.load_params(tc.init_from, state)
+            state = trainer.init_from(tc.init_from, jax.random.PRNGKey(tc.seed))
             print(f"[train] stage {stage}: params initialised from {tc.init_from}", flush=True)
+        else:
+            state = trainer.init(jax.random.PRNGKey(tc.seed))
     ckpt_lib.save_assets(workdir, cfg, norm_stats=_norm_stats(stage, data_iter), prompt_table=table,
                          motion_vocab=getattr(data_iter, "motion_vocab", None))
 
