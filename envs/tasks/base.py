@@ -143,6 +143,7 @@ def build_sim(task: Task, options=None) -> SimModel:
     spec = g1.build_robot_spec(options)
     g1.add_floor(spec)
     task.build_scene(spec)
+    g1.exclude_static_pairs(spec)  # contacts between never-moving bodies: no force, but MJX would carry them
     model = spec.compile()
     index = g1.robot_index(model)
     task.setup(model)
