@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from envs import g1
 from envs.experts import wholebody as wb
 from envs.tasks.lift_basket import BASKET_IN, TABLE_HALF
 
@@ -23,7 +24,8 @@ def plan(obs) -> wb.Plan:
     top = pr["table_height"]
     grips = b[None] + pr["grip_offset"]  # (2, 3) left, right (basket yaw stays ~0)
     sl, sr = pr["grasp_left"], pr["grasp_right"]
-    held = wb.holding(obs, "left", grips[0], radius=0.05) & wb.holding(obs, "right", grips[1], radius=0.05)
+    # 8 cm: while pulling, the closed hands slide ~5 cm down the grips; at 5 cm the expert re-opened them
+    held = wb.holding(obs, "left", grips[0], radius=0.08) & wb.holding(obs, "right", grips[1], radius=0.08)
     front = table[0] - TABLE_HALF[0]
     pt = wb.heading_dir(obs, *wb.FWD_DOWN)
     fy = jnp.asarray(wb.FINGERS_Y)
@@ -40,8 +42,11 @@ def plan(obs) -> wb.Plan:
         pre = g - 0.06 * wb.world_from_heading(obs, pt)
         return jnp.where((jnp.linalg.norm(site - pre) < 0.03) | (jnp.linalg.norm(site - g) < 0.05), g, pre)
 
-    ql = wb.reach(obs, "left", approach(sl, grips[0]), h, waist, pt, fy)
-    qr = wb.reach(obs, "right", approach(sr, grips[1]), h, waist, pt, fy)
+    # IK with the *measured* waist: squatting, the torso pitches ~0.5 rad although 0.2 is planned, so IK
+    # for the planned waist left both hands ~10-15 cm below and behind the grips
+    w_meas = wb.current(obs)[0][g1.WAIST]
+    ql = wb.reach(obs, "left", approach(sl, grips[0]), h, w_meas, pt, fy)
+    qr = wb.reach(obs, "right", approach(sr, grips[1]), h, w_meas, pt, fy)
     close = (dl < 0.03) & (dr < 0.03)
     grab = wb.Plan(vx=vx * 0, vy=vy * 0, wz=wz * 0, height=h, waist=waist, arm_l=ql, arm_r=qr,
                    grip=jnp.where(close, 0.0, 1.0) * jnp.ones(2))
@@ -60,8 +65,8 @@ def plan(obs) -> wb.Plan:
     hh = wb.height_for(zt)
     hold_l = jnp.stack([sl[0], sl[1], zt])
     hold_r = jnp.stack([sr[0], sr[1], zt])
-    ql2 = wb.reach(obs, "left", hold_l, hh, jnp.zeros(3), pt, fy)
-    qr2 = wb.reach(obs, "right", hold_r, hh, jnp.zeros(3), pt, fy)
+    ql2 = wb.reach(obs, "left", hold_l, hh, w_meas, pt, fy)
+    qr2 = wb.reach(obs, "right", hold_r, hh, w_meas, pt, fy)
     release = over & (b[2] < top + 0.03) & (b[2] > top - 0.02)
     carry = wb.Plan(vx=vx2, vy=jnp.float32(0.0), wz=jnp.float32(0.0), height=hh, waist=jnp.zeros(3), arm_l=ql2,
                     arm_r=qr2, grip=jnp.where(release, 1.0, 0.0) * jnp.ones(2))
