@@ -221,33 +221,13 @@ def collect_default(out_root, episodes_per_task: int = 2, image_size: int = 64, 
 
 def expert_success(task: str, n: int, seed: int = 1000, exec_steps: int = 8) -> dict:
     """Success of the task's expert over ``n`` randomised resets (keys ``split(PRNGKey(seed), n)``), no
-    rendering, all envs batched in one C MuJoCo CpuSim: the one-off measurement behind the README table."""
-    import jax
+    rendering, all envs batched in one C MuJoCo CpuSim: the one-off measurement behind the README table
+    (the loop of :func:`envs.experts.measure.run`)."""
+    from envs.experts import measure
 
-    from envs.cpu_sim import CpuSim
-    from envs.env import Env
-
-    env = Env(task)
-    policy = expert_policy(task)
-    if policy is None:
+    if expert_policy(task) is None:
         raise KeyError(f"task {task!r} has no expert (envs/experts/{task}.py)")
-    sim = CpuSim(env, n)
-    state = sim.reset(jax.random.split(jax.random.PRNGKey(seed), n))
-    obs_fn = jax.jit(jax.vmap(env.observe))
-    pol = jax.jit(jax.vmap(policy, in_axes=(None, 0, 0)))
-    t0 = time.time()
-    chunk = None
-    for t in range(env.episode_steps):
-        if t % exec_steps == 0:
-            chunk = pol(env.controller.params, obs_fn(state), jax.random.split(jax.random.PRNGKey(t), n))
-        state = sim.step(state, chunk[:, t % exec_steps])
-        if bool(np.all(np.asarray(state.done))):
-            break
-    s = np.asarray(state.success)
-    return {"task": task, "n": n, "seed": seed, "success": int(s.sum()), "rate": float(s.mean()),
-            "fell": int(np.asarray(state.fell).sum()), "nan": int(np.asarray(state.nan).sum()),
-            "mean_t_success": float(np.asarray(state.success_t)[s].mean()) if s.any() else None,
-            "wall_s": time.time() - t0, "assist": env.controller.cfg.assist}
+    return measure.run(task, n, seed, "expert", exec_steps)[0]
 
 
 @dataclasses.dataclass
