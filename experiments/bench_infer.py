@@ -15,6 +15,9 @@ in the compute dtype (no checkpoint, no host copy of 2B weights). Measured, each
     (:func:`wam_jax.models.wam.cache_text`);
   * ``chunk_serving``: + Video-DiT block params sliced to blocks 0..hook_block once
     (:func:`wam_jax.models.wam.truncate_video_blocks`), the layout a policy server would hold;
+  * ``chunk_serving_unrolled`` / ``video_hooked_unrolled`` (``--run.unroll``, default on): the same with
+    the block scan unrolled (``video.scan_unroll``), what ``Policy.create`` compiles;
+  * ``--run.profile-dir DIR``: a device trace of the fastest chunk variant, its busiest ops in the JSON;
   * the PyTorch reference in the same process: diffusers ``AutoencoderKLWan`` (one frame) +
     ``CosmosTransformer3DModel`` built with hook_block + 1 blocks (output = block-k activations) + a
     torch DiT-B head of the same shape (K/V cached across the 4 steps), bf16, eager and torch.compile.
@@ -51,6 +54,8 @@ class BenchArgs:
     iterative_steps: int = 0  # >1: also time a chunk with wam.future_flow_steps = this (Cosmos-Policy-like)
     torch_compile_deadline_s: float = 300.0  # skip torch.compile when the run is older than this
     policy: bool = True  # also time Policy.infer and the WebSocket round trip (experiments.bench_policy)
+    unroll: bool = True  # also time the serving chunk with the Video-DiT block scan unrolled
+    profile_dir: str = ""  # write a device trace of the fastest chunk variant here (+ top kernels in the JSON)
 
 
 def _stats(ms: list[float]) -> dict:
@@ -171,6 +176,22 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
     chunk_s = sync(f_chunk_c(s_params, frame, state, ctx, eid, key))
     res["serving_max_abs_diff"] = float(jnp.max(jnp.abs(chunk_s.astype(jnp.float32) - chunk.astype(jnp.float32))))
     stages["chunk_serving"] = (f_chunk_c, (s_params, frame, state, ctx, eid, key))
+    if args.unroll:
+        # the serving layout with the block scan fully unrolled (what Policy.create compiles)
+        u_video = dataclasses.replace(c_cfg.video, scan_unroll=c_cfg.video.num_blocks)
+        u_model = MotionWAM(dataclasses.replace(c_cfg, video=u_video))
+        f_chunk_u = jax.jit(lambda p, *a: u_model.apply({"params": p}, *a, method=MotionWAM.sample_actions))
+        t = time.perf_counter()
+        chunk_u = sync(f_chunk_u(s_params, frame, state, ctx, eid, key))
+        compile_s["chunk_serving_unrolled"] = time.perf_counter() - t
+        res["unrolled_max_abs_diff"] = float(jnp.max(jnp.abs(chunk_u.astype(jnp.float32) - chunk_s.astype(jnp.float32))))
+        stages["chunk_serving_unrolled"] = (f_chunk_u, (s_params, frame, state, ctx, eid, key))
+        f_video_u = jax.jit(lambda p, *a: u_model.apply(
+            {"params": p}, *a, method=lambda mod, c, x, k: mod.video_features(c, x, k)))
+        t = time.perf_counter()
+        sync(f_video_u(s_params, cond, ctx, key))
+        compile_s["video_hooked_unrolled"] = time.perf_counter() - t
+        stages["video_hooked_unrolled"] = (f_video_u, (s_params, cond, ctx, key))
     if args.iterative_steps > 1:
         it_model = MotionWAM(dataclasses.replace(m, wam=dataclasses.replace(m.wam, future_flow_steps=args.iterative_steps)))
         f_it = jax.jit(lambda p, *a: it_model.apply({"params": p}, *a, method=MotionWAM.sample_actions))
@@ -192,8 +213,53 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
             timing[name]["tflop_per_s"] = fl / (timing[name]["median_ms"] * 1e-3) / 1e12
     res["timing"] = timing
     res["xla_flops"] = flops
+    if args.profile_dir:
+        best = min(timing, key=lambda k: timing[k]["median_ms"] if k.startswith("chunk") else math.inf)
+        res["profile"] = _profile(stages[best], best, args.profile_dir, sync)
     res["stage_sum_ms"] = sum(timing[k]["median_ms"] for k in ("vae_encode", "video_hooked", "motion_4steps"))
     return res
+
+
+def _profile(stage, name: str, log_dir: str, sync, calls: int = 5, top: int = 25) -> dict:
+    """Trace ``calls`` calls of one stage; return the busiest device ops (summed over the calls) and the
+    device-busy time per call, read from the Perfetto trace that ``jax.profiler`` writes."""
+    import glob
+    import gzip
+
+    import jax
+
+    fn, a = stage
+    with jax.profiler.trace(log_dir, create_perfetto_trace=True):
+        for _ in range(calls):
+            sync(fn(*a))
+    found = sorted(glob.glob(os.path.join(log_dir, "**", "perfetto_trace.json.gz"), recursive=True))
+    out: dict = {"stage": name, "calls": calls, "log_dir": log_dir}
+    if not found:
+        out["error"] = "no perfetto_trace.json.gz written"
+        return out
+    with gzip.open(found[-1], "rt") as f:
+        trace = json.load(f)
+    events = trace["traceEvents"] if isinstance(trace, dict) else trace
+    # device lanes: processes not named "/host..." (on GPU "/device:GPU:0", one thread per stream or
+    # XLA op/module line); summarised per thread so op lines and kernel lines are not added together
+    names = {(e.get("pid"), e.get("tid") if e.get("name") == "thread_name" else None): e.get("args", {}).get("name", "")
+             for e in events if e.get("ph") == "M" and e.get("name") in ("process_name", "thread_name")}
+    dev_pids = {p for (p, t), n in names.items() if t is None and "host" not in n.lower()}
+    per_thread: dict[tuple, dict[str, list[float]]] = {}
+    for e in events:
+        if e.get("ph") == "X" and e.get("pid") in dev_pids and "dur" in e:
+            per_thread.setdefault((e["pid"], e.get("tid")), {}).setdefault(e.get("name", "?"), []).append(float(e["dur"]))
+    threads = []
+    for (pid, tid), ops in per_thread.items():
+        total_us = sum(sum(v) for v in ops.values())
+        rows = sorted(((k, sum(v), len(v)) for k, v in ops.items()), key=lambda r: -r[1])
+        threads.append({"lane": f"{names.get((pid, None), pid)} / {names.get((pid, tid), tid)}",
+                        "busy_ms_per_call": total_us / 1e3 / calls,
+                        "events_per_call": sum(len(v) for v in ops.values()) / calls,
+                        "top_ops": [{"name": k[:160], "ms_per_call": us / 1e3 / calls, "count_per_call": n / calls,
+                                     "share": us / total_us if total_us else 0.0} for k, us, n in rows[:top]]})
+    out["threads"] = sorted(threads, key=lambda r: -r["busy_ms_per_call"])
+    return out
 
 
 # ----------------------------------------------------------------------------------------- torch
@@ -397,6 +463,12 @@ def _print(res: dict) -> None:
             print(f"{'torch/' + name:<40}  {r}")
     for k, val in res.get("ratios", {}).items():
         print(f"ratio {k}: {val:.2f}x")
+    prof = res.get("jax", {}).get("profile")
+    for th in (prof or {}).get("threads", [])[:4]:
+        print(f"profile of jax/{prof['stage']}, lane {th['lane']}: busy {th['busy_ms_per_call']:.2f} ms/call, "
+              f"{th['events_per_call']:.0f} events/call; top (ms/call, count/call):")
+        for r in th["top_ops"][:12]:
+            print(f"| {r['ms_per_call']:8.3f} {r['count_per_call']:6.0f}  {r['name'][:100]}")
     if "goal" in res:
         print(res["goal"])
 
@@ -459,7 +531,7 @@ def run(cfg, args: BenchArgs) -> dict:
         if "median_ms" in tt.get(tname, {}):
             ratios[f"torch_{tname.replace('/', '_')}_over_jax_chunk"] = tt[tname]["median_ms"] / jt["chunk"]["median_ms"]
     res["ratios"] = ratios
-    best = min(jt[k]["median_ms"] for k in ("chunk", "chunk_cached_text", "chunk_serving"))
+    best = min(v["median_ms"] for k, v in jt.items() if k.startswith("chunk") and "iterative" not in k)
     res["goal"] = (f"goal >= 100 Hz (10 ms) per chunk: {'MET' if best <= 10.0 else 'MISSED'} "
                    f"(best JAX chunk {best:.2f} ms = {1e3 / best:.1f} Hz on {res['device']})")
     dump()

@@ -57,6 +57,9 @@ class VideoDiTConfig:
     hook_block: int = 17  # 0-based block whose output the motion head reads
     attention: Literal["xla", "cudnn", "auto"] = "auto"  # auto = cudnn on GPU, xla elsewhere
     qk_norm_eps: float = 1e-6  # official Cosmos QK-RMSNorm eps (diffusers' port uses 1e-5)
+    # blocks unrolled per iteration of the block scan: 1 = one rolled loop (training: small program);
+    # >= the blocks run = straight-line program (inference: no per-block loop overhead). Same numbers.
+    scan_unroll: int = 1
 
 
 @dataclass(frozen=True)

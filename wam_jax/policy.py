@@ -157,7 +157,7 @@ class Policy:
     @classmethod
     def create(cls, cfg: Config, model_params: dict, prompts: Sequence[str], prompt_rows, *,
                action_scale=None, action_offset=None, cache_text: bool = True,
-               weights_dtype: str | None = "compute", **kw) -> Policy:
+               weights_dtype: str | None = "compute", unroll_blocks: bool = True, **kw) -> Policy:
         """From model params in memory (training layout, top-level ``video/vae/text/motion``).
 
         Args:
@@ -169,6 +169,8 @@ class Policy:
             projected contexts (P, N, crossattn_dim).
           weights_dtype: ``"compute"`` casts >= 2-d float params to ``model.compute_dtype`` once
             (``wam.inference_params``; no-op for fp32 compute), None keeps fp32 master weights.
+          unroll_blocks: compile the Video-DiT block scan fully unrolled (``video.scan_unroll``): the
+            same numbers as the rolled loop, without its per-block loop overhead at batch-1 latency.
         """
         from flax import linen as nn
 
@@ -184,6 +186,9 @@ class Policy:
             # the one-pass regime never runs Video-DiT blocks after the hook: keep blocks 0..hook_block
             # only (exact; less memory, and no per-call slice of the stacked block params)
             tree = wam.truncate_video_blocks(model_cfg, tree)
+        if unroll_blocks:
+            model_cfg = dataclasses.replace(
+                model_cfg, video=dataclasses.replace(model_cfg.video, scan_unroll=model_cfg.video.num_blocks))
         if weights_dtype == "compute":
             tree = wam.inference_params(tree, jnp.dtype(cfg.model.compute_dtype))
         elif weights_dtype is not None:

@@ -93,6 +93,21 @@ def test_remat_same_values_and_grads(setup):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-7)
 
 
+def test_unrolled_block_scan_same_numbers(setup):
+    """video.scan_unroll (serving: a straight-line program) changes the program, never the numbers."""
+    cfg, _, _, params, fwd, args = setup
+    for unroll in (2, cfg.num_blocks):
+        mod = VideoDiT(dataclasses.replace(cfg, scan_unroll=unroll))
+        v = jax.jit(lambda p, *a, mod=mod: mod.apply(p, *a))(params, *args)
+        f = jax.jit(lambda p, *a, mod=mod: mod.apply(p, *a, method=VideoDiT.features))(params, *args)
+        np.testing.assert_allclose(np.asarray(v), np.asarray(fwd(params, *args)), rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(np.asarray(f), np.asarray(fwd.hook(params, *args)), rtol=1e-5, atol=1e-5)
+    hlo = jax.jit(lambda p, *a: VideoDiT(dataclasses.replace(cfg, scan_unroll=cfg.num_blocks)).apply(
+        p, *a)).lower(params, *args).as_text()
+    assert "while" not in hlo  # fully unrolled: no device loop left
+    assert "while" in fwd.lower(params, *args).as_text()
+
+
 def test_per_frame_timesteps_and_masks_matter(setup):
     _, _, _, params, fwd, (lat, cm, ts, txt) = setup
     base = np.asarray(fwd(params, lat, cm, ts, txt))
@@ -147,6 +162,8 @@ def test_input_validation(setup):
         model.apply(params, lat, cm, ts, txt, stop_after_block=cfg.num_blocks)
     with pytest.raises(ValueError, match="remat"):
         VideoDiT(cfg, remat="some").apply(params, lat, cm, ts, txt)
+    with pytest.raises(ValueError, match="scan_unroll"):
+        VideoDiT(dataclasses.replace(cfg, scan_unroll=0)).apply(params, lat, cm, ts, txt)
 
 
 def test_cosmos2b_param_count_exact():

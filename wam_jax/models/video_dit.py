@@ -18,7 +18,8 @@ run in fp32; the big matmuls and attention run in ``dtype`` (bf16 on GPU).
 
 Blocks are one ``nn.scan`` over stacked params (leading logical axis ``layers``), optionally rematerialised
 ("full" | "dots"); ``stop_after_block=k`` scans only over the first k + 1 slices, so later blocks are not
-computed (nor differentiated).
+computed (nor differentiated). ``cfg.scan_unroll`` unrolls the scan (serving sets it to the blocks run: a
+straight-line program without a per-block device loop; the params keep the stacked layout).
 """
 
 from __future__ import annotations
@@ -157,6 +158,7 @@ class BlockStack(nn.Module):
             split_rngs={"params": True},
             in_axes=(nn.broadcast,) * 4,
             length=self.length,
+            unroll=max(1, min(self.cfg.scan_unroll, self.length)),
             metadata_params={nn.PARTITION_NAME: "layers"},
         )
         x, _ = scanned(self.cfg, self.dtype, self.impl, name="layers")(x, t_emb, adaln_lora, text, angles)
@@ -212,6 +214,8 @@ class VideoDiT(nn.Module):
         cfg, dt = self.cfg, self.dtype
         if self.remat not in REMAT_POLICIES:
             raise ValueError(f"VideoDiT remat must be one of {REMAT_POLICIES}, got {self.remat!r}")
+        if cfg.scan_unroll < 1:
+            raise ValueError(f"video.scan_unroll must be >= 1 (1 = rolled block loop), got {cfg.scan_unroll}")
         b, t, h, w, c = latents.shape
         p, pt = cfg.patch_spatial, cfg.patch_temporal
         d, nh = cfg.model_channels, cfg.num_heads
