@@ -54,6 +54,9 @@ def _fmt_row(r: dict) -> str:
 def main(argv=None) -> dict:
     argv = sys.argv[1:] if argv is None else list(argv)
     cfg, args = parse_args(argv)
+    # the train step owns the card: JAX's default preallocation (75 %) capped the 80 GB H100 at 59.4 GiB
+    # in the 2026-12-14 run, which limits the largest batch that fits
+    os.environ.setdefault("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.92")
     import jax
 
     from wam_jax.train import bench, metrics
