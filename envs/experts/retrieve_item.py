@@ -9,11 +9,15 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from envs.experts import wholebody as wb
-from envs.tasks.retrieve_item import BAG_HALF, CAB_HALF, DRAWER_IN, DRAWER_Z
+from envs.tasks.retrieve_item import BAG_HALF, DRAWER_IN, DRAWER_Z
 
 SIDE = "right"
 HAND = (0.44, -0.15)
-PUSH_REACH = 0.40  # heading-frame x of the hand when the drawer is shut
+STAND_BACK = 0.69  # pelvis x behind the cabinet origin while picking (bag ~0.44 m ahead, open drawer's front 0.22)
+WAIST_PITCH = 0.3
+FRONT_CLEAR = 0.09  # hand height above the bag before squatting (clears the drawer front's top edge)
+PUSH_REACH = 0.40  # heading-frame x of the drawer front from the pelvis while pushing
+PUSH_DZ = 0.06  # push height above the drawer floor (the front spans -0.03..0.1)
 
 
 def plan(obs) -> wb.Plan:
@@ -22,34 +26,50 @@ def plan(obs) -> wb.Plan:
     bag, table, cab = pr["bag_pos"], pr["table_pos"], pr["cabinet_pos"]
     held = wb.holding(obs, SIDE, bag)
 
-    # stand well clear of the open drawer's front (the forearms must pass over it)
+    # stand well clear of the open drawer's front (the forearms must pass over it); the spot is fixed to
+    # the cabinet: taken from the bag / drawer (which slide when bumped) the robot walked in after a
+    # bumped drawer and shut it with the bag inside
     front_now = pr["drawer_pos"][0] - DRAWER_IN[0] - 0.034
-    spot = wb.spot_for(bag[:2], 0.0, HAND)
-    spot = spot.at[0].set(jnp.minimum(spot[0], front_now - 0.3))
-    pick, _ = wb.grasp(obs, SIDE, bag, spot, 0.0, walk_tol=0.06)
+    spot = jnp.stack([jnp.minimum(cab[0] - STAND_BACK, bag[0] - HAND[0]), bag[1] - HAND[1]])
+    # the pelvis stays up until the hand is above the drawer's front (hanging low, the squatting robot's
+    # hand pushed the front and shut the drawer)
+    pick, _ = wb.grasp(obs, SIDE, bag, spot, 0.0, walk_tol=0.06, hold_height=True, hold_above=FRONT_CLEAR,
+                       hover=0.12, waist_pitch=WAIST_PITCH, close_z=0.025)
+    # ... and the hand first rises straight up behind the front: swinging forward from the hanging pose it
+    # pressed on the front's top edge and pushed the drawer in
+    site = pr[f"grasp_{SIDE}"]
+    front_top = DRAWER_Z + 2 * DRAWER_IN[2] + 0.01
+    below = (site[2] < front_top + 0.04) & (site[0] < front_now + 0.01)
+    wp = jnp.stack([jnp.minimum(site[0], front_now - 0.06), bag[1], front_top + 0.1])
+    q_up = wb.reach(obs, SIDE, wp, pick.height, pick.waist, wb.heading_dir(obs, *wb.FWD), jnp.asarray(wb.FINGERS_Y))
+    pick = wb.select(below & (pick.vx == 0) & (pick.vy == 0) & (pick.wz == 0), wb.with_arm(pick, SIDE, q_up, 1.0),
+                     pick)
 
     place_pt = jnp.stack([table[0] - 0.06, table[1] - 0.07, pr["table_height"] + BAG_HALF[2] + 0.025])
     yaw_t = wb.facing(obs, place_pt[:2], 0.35)
     place = wb.carry(obs, SIDE, place_pt, wb.spot_for(place_pt[:2], yaw_t, HAND), yaw_t, release_z=0.03,
-                     lift_to=DRAWER_Z + 0.2)
+                     lift_to=pr["table_height"] + 0.08)  # above the table top: lower, it hit the table's edge
 
-    # push the drawer front (right of the handle) forward until it is shut
-    closed_x = cab[0] - CAB_HALF[0] - 0.01
+    # push the drawer front (right of the handle) in until it is shut: the hand stays just past the
+    # front's current face and the base follows the front in (an arm-only push from a fixed spot ran out of
+    # reach at ~15 cm; aimed at the far closed position, the hand rode over the front into the drawer)
     push_y = cab[1] - 0.1
-    push_z = DRAWER_Z + DRAWER_IN[2]
-    goal = jnp.stack([closed_x + 0.03, push_y, push_z])
+    push_z = DRAWER_Z + PUSH_DZ
     site = pr[f"grasp_{SIDE}"]
     lined_up = (jnp.abs(site[1] - push_y) < 0.04) & (jnp.abs(site[2] - push_z) < 0.04)
-    pre = jnp.stack([front_now - 0.06, push_y, push_z])
-    tgt = jnp.where(lined_up | (site[0] > front_now - 0.02), goal, pre)
-    spot = jnp.stack([closed_x - PUSH_REACH, push_y + 0.15])
-    vx, vy, wz, e_pos, e_yaw = wb.base_to(obs, spot, 0.0)
-    walking = (e_pos > 0.06) | (e_yaw > 0.15)
+    behind = site[0] < front_now - 0.02
+    tgt = jnp.where(lined_up & behind, jnp.stack([front_now + 0.03, push_y, push_z]),
+                    jnp.stack([jnp.minimum(site[0], front_now - 0.08), push_y, push_z]))
+    tgt = jnp.where(lined_up & ~behind, jnp.stack([front_now + 0.03, push_y, push_z]), tgt)
+    spot = jnp.stack([front_now - PUSH_REACH, push_y + 0.15])
+    vx, vy, wz, e_pos, e_yaw = wb.base_to(obs, spot, 0.0, vmax=0.15)
+    walking = (e_pos > 0.15) | (e_yaw > 0.15)
     h = wb.height_for(push_z)
     waist = jnp.array([0.0, 0.0, 0.2])
     q = wb.reach(obs, SIDE, tgt, h, waist, wb.heading_dir(obs, *wb.FWD), jnp.asarray(wb.FINGERS_Y))
-    push = wb.with_arm(wb.Plan(vx=vx * 0, vy=vy * 0, wz=wz * 0, height=h, waist=waist, arm_l=wb.rest_arm("left"),
-                               arm_r=q, grip=jnp.ones(2)), SIDE, q, 0.0)
+    step_in = lined_up & (e_pos > 0.03)
+    push = wb.Plan(vx=jnp.where(step_in, vx, 0.0), vy=jnp.where(step_in, vy, 0.0), wz=wz, height=h, waist=waist,
+                   arm_l=wb.rest_arm("left"), arm_r=q, grip=jnp.array([1.0, 0.0]))
     push = wb.select(walking, wb.standing(vx, vy, wz), push)
 
     plan = wb.select(pr["bag_on_table"] & ~held, push, wb.select(held, place, pick))

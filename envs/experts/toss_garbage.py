@@ -7,6 +7,7 @@ gripper opening; every reference frame goes through the tokenizer encoder (envs/
 
 from __future__ import annotations
 
+from envs import controller as ctl
 from envs.experts import wholebody as wb
 
 SIDE = "right"
@@ -18,7 +19,7 @@ def plan(obs) -> wb.Plan:
     pr = obs["privileged"]
     g, can = pr["garbage_pos"], pr["can_pos"]
     held = wb.holding(obs, SIDE, g)
-    pick, _ = wb.grasp(obs, SIDE, g, wb.spot_for(g[:2], 0.0, HAND), 0.0)
+    pick, _ = wb.grasp(obs, SIDE, g, wb.spot_for(g[:2], 0.0, HAND), 0.0, obj_yaw=ctl.yaw_of(pr["garbage_quat"]))
     yaw_c = wb.facing(obs, can[:2], 0.35)
     drop = can.at[2].set(pr["can_rim"] + 0.16)
     place = wb.carry(obs, SIDE, drop, wb.spot_for(can[:2], yaw_c, HAND), yaw_c, release_xy=0.07, release_z=0.1)

@@ -237,7 +237,7 @@ def opening(obs, side: str):
     return obs["proprio"][29 if side == "left" else 30]
 
 
-def holding(obs, side: str, p_obj, radius=0.04, closed_below=0.85):
+def holding(obs, side: str, p_obj, radius=0.06, closed_below=0.85):
     site = obs["privileged"][f"grasp_{side}"]
     return (jnp.linalg.norm(site - p_obj) < radius) & (opening(obs, side) < closed_below)
 
@@ -298,12 +298,21 @@ def with_arm(plan: Plan, side: str, q, grip):
 
 
 def grasp(obs, side: str, p_obj, spot_xy, spot_yaw, *, point=FWD_DOWN, approach=0.07, close_at=0.028,
-          waist_pitch=0.2, walk_tol=0.05, height=None, lift=0.0, hover=0.08, hold_height=False):
+          waist_pitch=0.2, walk_tol=0.05, height=None, lift=0.0, hover=0.08, hold_height=False,
+          measured_waist=False, close_z=0.015, obj_yaw=None, hold_above=0.02):
     """Walk to ``spot`` (pelvis xy, yaw), then squat / reach to ``p_obj`` from ``approach`` m behind along the
     pointing direction and close the gripper when the grasp site is within ``close_at``."""
     vx, vy, wz, e_pos, e_yaw = base_to(obs, spot_xy, spot_yaw)
     walking = (e_pos > walk_tol) | (e_yaw > 0.15)
     pt = heading_dir(obs, *point)
+    fy = jnp.asarray(FINGERS_Y)
+    if obj_yaw is not None:
+        # square the fingers to the (4-fold symmetric) object: rotate the approach about z by the object's
+        # yaw relative to the heading, folded into [-pi/4, pi/4] (a corner between the fingers leaves
+        # ~7 mm clearance per finger; squared, ~1.5 cm, more than the hand's tracking error)
+        a = jnp.mod(ctl.wrap(obj_yaw - yaw_now(obs)) + np.pi / 4, np.pi / 2) - np.pi / 4
+        rz = _axis_rot(jnp.array([0.0, 0.0, 1.0]), a)
+        pt, fy = rz @ pt, rz @ fy
     pt_w = world_from_heading(obs, pt)
     site = obs["privileged"][f"grasp_{side}"]
     pre = p_obj - approach * pt_w
@@ -319,11 +328,14 @@ def grasp(obs, side: str, p_obj, spot_xy, spot_yaw, *, point=FWD_DOWN, approach=
     # first brings the hanging hand under the support's edge (the fingers then catch on it)
     if hold_height:
         _, h_now = current(obs)
-        h = jnp.where(far & (site[2] < p_obj[2] + 0.02), jnp.maximum(h, h_now), h)
+        h = jnp.where(far & (site[2] < p_obj[2] + hold_above), jnp.maximum(h, h_now), h)
     waist = jnp.array([0.0, 0.0, jnp.where(h < 0.66, waist_pitch, 0.0)])
-    q = reach(obs, side, tgt, h, waist, pt, jnp.asarray(FINGERS_Y))
+    # IK with the *measured* waist: squatting, the torso pitches ~0.5 rad while 0.2 is planned, and IK for
+    # the planned waist put the hand 10-15 cm below / behind the object
+    w_ik = current(obs)[0][g1.WAIST] if measured_waist else waist
+    q = reach(obs, side, tgt, h, w_ik, pt, fy)
     reach_plan = with_arm(dataclasses.replace(standing(0.0, 0.0, 0.0, h), waist=waist), side, q,
-                          jnp.where((dist < close_at) & (jnp.abs(site[2] - p_obj[2]) < 0.015), 0.0, 1.0))
+                          jnp.where((dist < close_at) & (jnp.abs(site[2] - p_obj[2]) < close_z), 0.0, 1.0))
     return select(walking, standing(vx, vy, wz), reach_plan), dist
 
 
