@@ -13,6 +13,7 @@ from envs.tasks.retrieve_item import BAG_HALF, DRAWER_IN, DRAWER_Z
 
 SIDE = "right"
 HAND = (0.44, -0.15)
+HAND_PLACE = (0.38, -0.15)
 STAND_BACK = 0.69  # pelvis x behind the cabinet origin while picking (bag ~0.44 m ahead, open drawer's front 0.22)
 WAIST_PITCH = 0.3
 FRONT_CLEAR = 0.09  # hand height above the bag before squatting (clears the drawer front's top edge)
@@ -45,10 +46,12 @@ def plan(obs) -> wb.Plan:
     pick = wb.select(below & (pick.vx == 0) & (pick.vy == 0) & (pick.wz == 0), wb.with_arm(pick, SIDE, q_up, 1.0),
                      pick)
 
-    place_pt = jnp.stack([table[0] - 0.06, table[1] - 0.07, pr["table_height"] + BAG_HALF[2] + 0.025])
+    # near the table's edge, dropped from a few cm: reaching further / lower, the extended arm sagged below
+    # the top and the bag was pushed off the table's edge
+    place_pt = jnp.stack([table[0] - 0.06, table[1] - 0.11, pr["table_height"] + BAG_HALF[2] + 0.05])
     yaw_t = wb.facing(obs, place_pt[:2], 0.35)
-    place = wb.carry(obs, SIDE, place_pt, wb.spot_for(place_pt[:2], yaw_t, HAND), yaw_t, release_z=0.03,
-                     lift_to=pr["table_height"] + 0.08)  # above the table top: lower, it hit the table's edge
+    place = wb.carry(obs, SIDE, place_pt, wb.spot_for(place_pt[:2], yaw_t, HAND_PLACE), yaw_t, release_z=0.04,
+                     lift_to=pr["table_height"] + 0.08, carry_z=pr["table_height"] + 0.11)  # lower, it hit the edge
 
     # push the drawer front (right of the handle) in until it is shut: the hand stays just past the
     # front's current face and the base follows the front in (an arm-only push from a fixed spot ran out of

@@ -340,18 +340,20 @@ def grasp(obs, side: str, p_obj, spot_xy, spot_yaw, *, point=FWD_DOWN, approach=
 
 
 def carry(obs, side: str, p_drop, spot_xy, spot_yaw, *, point=FWD_DOWN, release_xy=0.05, release_z=0.04,
-          carry_xy=(0.32, -0.2), walk_tol=0.06, waist=None, height=None, lift_to=None):
+          carry_xy=(0.32, -0.2), walk_tol=0.06, waist=None, height=None, lift_to=None, carry_z=None):
     """Holding an object: walk to ``spot`` with the hand at a carry pose, then bring the grasp site to
     ``p_drop`` and open when it is within ``release_xy`` horizontally and ``release_z`` vertically.
     With ``lift_to`` the hand first rises straight up to that height before the robot walks (to clear
-    the container the object came out of)."""
+    the container the object came out of); ``carry_z`` is the hand's height while walking (default: the
+    drop height)."""
     vx, vy, wz, e_pos, e_yaw = base_to(obs, spot_xy, spot_yaw)
     arrived = (e_pos < walk_tol) & (e_yaw < 0.2)
     site = obs["privileged"][f"grasp_{side}"]
     cxy = carry_xy if side == "right" else (carry_xy[0], -carry_xy[1])
-    hold = point_in_heading(obs, cxy, p_drop[2])
+    hold = point_in_heading(obs, cxy, p_drop[2] if carry_z is None else carry_z)
     tgt = jnp.where(arrived, p_drop, hold)
-    lifting = jnp.zeros((), bool) if lift_to is None else site[2] < lift_to - 0.02
+    # (not once arrived: the drop point may be below ``lift_to``)
+    lifting = jnp.zeros((), bool) if lift_to is None else ~arrived & (site[2] < lift_to - 0.02)
     if lift_to is not None:
         tgt = jnp.where(lifting, site.at[2].set(lift_to + 0.03), tgt)
         vx, vy, wz = (jnp.where(lifting, 0.0, v) for v in (vx, vy, wz))
