@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from envs import controller as ctl
 from envs.experts import wholebody as wb
 from envs.tasks.load_cart import BAR_X, BAR_Z, BIN_Z
 
 SIDE = "left"
 HAND = (0.40, 0.15)
-PUSH_TO = 0.42  # m of cart travel before loading (success needs 0.3)
+PUSH_TO = 0.34  # m of cart travel before loading (success needs 0.3; it rolls on ~0.2 m after release)
+RAISE_XY = (0.12, 0.15)  # heading-frame hand waypoint next to the body, behind the table's edge (left hand)
+DROP_Z = BIN_Z + 0.29
 PUSH_SPEED = 0.2
 
 
@@ -35,10 +38,22 @@ def plan(obs) -> wb.Plan:
                    waist=jnp.zeros(3), arm_l=ql, arm_r=qr, grip=jnp.zeros(2))
     # --- load: left hand picks the clothes from the table, drops them over the bin
     held = wb.holding(obs, SIDE, cloth)
-    yaw_p = wb.facing(obs, cloth[:2], -0.35)
+    # face the table's short side (+x): the fingers (along the heading's y) then close across the clothes'
+    # 6 cm width; turned toward the clothes (~0.7 rad) they met its 11 cm diagonal, wider than the jaws
+    yaw_p = ctl.yaw_of(pr["cloth_quat"])
+    yaw_p = yaw_p - jnp.round(yaw_p / jnp.pi) * jnp.pi
     pick, _ = wb.grasp(obs, SIDE, cloth, wb.spot_for(cloth[:2], yaw_p, HAND), yaw_p)
-    drop = cart + jnp.array([-0.08, 0.0, BIN_Z + 0.2])
-    place = wb.carry(obs, SIDE, drop, wb.spot_for(drop[:2], 0.0, HAND), 0.0, release_xy=0.07, release_z=0.08)
+    # the hanging hand starts below the table top, under its near edge (it crept along the edge for ~8 s):
+    # first lift it, close to the body, above the top
+    site = pr[f"grasp_{SIDE}"]
+    arrived = (jnp.abs(pick.vx) + jnp.abs(pick.vy) + jnp.abs(pick.wz)) < 1e-6
+    low = (site[2] < pr["table_height"] + 0.04) & (jnp.linalg.norm(site[:2] - cloth[:2]) > 0.09)
+    wp = wb.point_in_heading(obs, RAISE_XY, pr["table_height"] + 0.1)
+    q_up = wb.reach(obs, SIDE, wp, pick.height, pick.waist, pt, fy)
+    pick = wb.select(arrived & low, wb.with_arm(pick, SIDE, q_up, 1.0), pick)
+    # over the bin, under the push bar (z 0.785), the clothes' bottom above the rim (0.61)
+    drop = cart + jnp.array([-0.06, 0.0, DROP_Z])
+    place = wb.carry(obs, SIDE, drop, wb.spot_for(drop[:2], 0.0, HAND), 0.0, release_xy=0.11, release_z=0.05)
     load = wb.select(held, place, pick)
     pushing = (pr["cart_pushed"] < PUSH_TO) & ~held
     return wb.select(pushing, push, load)
