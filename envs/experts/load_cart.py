@@ -50,7 +50,9 @@ def plan(obs) -> wb.Plan:
     low = (site[2] < pr["table_height"] + 0.04) & (jnp.linalg.norm(site[:2] - cloth[:2]) > 0.09)
     wp = wb.point_in_heading(obs, RAISE_XY, pr["table_height"] + 0.1)
     q_up = wb.reach(obs, SIDE, wp, pick.height, pick.waist, pt, fy)
-    pick = wb.select(arrived & low, wb.with_arm(pick, SIDE, q_up, 1.0), pick)
+    # ... and keep it up while walking there from the cart (dropping from the bar to the rest pose while
+    # stepping back-left, it swept under the table's edge and stuck there)
+    pick = wb.select(~arrived | low, wb.with_arm(pick, SIDE, q_up, 1.0), pick)
     # over the bin, under the push bar (z 0.785), the clothes' bottom above the rim (0.61)
     drop = cart + jnp.array([-0.06, 0.0, DROP_Z])
     place = wb.carry(obs, SIDE, drop, wb.spot_for(drop[:2], 0.0, HAND), 0.0, release_xy=0.11, release_z=0.05)
