@@ -30,5 +30,7 @@ def test_trained_checkpoint_loads_and_infers(trained_checkpoint):
     from wam_jax.policy import _jitted_sample
 
     assert policy.jit_sample_fn is _jitted_sample(policy.model_cfg)
+    # the policy compiles the Video-DiT block scan fully unrolled (Policy.create's unroll_blocks)
+    assert policy.model_cfg.video.scan_unroll == policy.model_cfg.video.num_blocks
     md = policy.metadata
     assert md["step"] == 2 and md["embodiment"] == "g1_sim" and md["raw_state_dim"] == 35
