@@ -139,66 +139,54 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
     f_chunk = jax.jit(app(MotionWAM.sample_actions))
     sync = jax.block_until_ready
 
-    compile_s = {}
-    t = time.perf_counter()
-    cond = sync(f_vae(params, frame))
-    compile_s["vae_encode"] = time.perf_counter() - t
-    t = time.perf_counter()
-    feats = sync(f_video(params, cond, rows, key))
-    compile_s["video_hooked"] = time.perf_counter() - t
-    t = time.perf_counter()
-    acts = sync(f_motion(params, feats, state, eid, key))
-    compile_s["motion_4steps"] = time.perf_counter() - t
-    t = time.perf_counter()
-    chunk = sync(f_chunk(params, frame, state, rows, eid, key))
-    compile_s["chunk"] = time.perf_counter() - t
+    compile_s: dict[str, float] = {}
+    stages: dict[str, tuple] = {}
+
+    def first_call(name, fn, *a):
+        """Compile + run ``fn`` once (timed as its compile time) and register it as a timed stage."""
+        t = time.perf_counter()
+        out = sync(fn(*a))
+        compile_s[name] = time.perf_counter() - t
+        stages[name] = (fn, a)
+        return out
+
+    def max_diff(x, y) -> float:
+        return float(jnp.max(jnp.abs(x.astype(jnp.float32) - y.astype(jnp.float32))))
+
+    cond = first_call("vae_encode", f_vae, params, frame)
+    feats = first_call("video_hooked", f_video, params, cond, rows, key)
+    acts = first_call("motion_4steps", f_motion, params, feats, state, eid, key)
+    chunk = first_call("chunk", f_chunk, params, frame, state, rows, eid, key)
     res["shapes"] = {"cond_latent": list(cond.shape), "features": list(feats.shape), "actions": list(chunk.shape)}
     if not (np.isfinite(np.asarray(chunk, np.float32)).all() and np.isfinite(np.asarray(acts, np.float32)).all()):
         raise RuntimeError("non-finite actions from the random-param chunk; the benchmark would time garbage")
 
-    stages = {
-        "vae_encode": (f_vae, (params, frame)),
-        "video_hooked": (f_video, (params, cond, rows, key)),
-        "motion_4steps": (f_motion, (params, feats, state, eid, key)),
-        "chunk": (f_chunk, (params, frame, state, rows, eid, key)),
-    }
     # text projection cached once per prompt (exact; see wam.cache_text)
     c_cfg, c_params, ctx = cache_text(m, params, rows)
     c_model = MotionWAM(c_cfg)
     f_chunk_c = jax.jit(lambda p, *a: c_model.apply({"params": p}, *a, method=MotionWAM.sample_actions))
-    t = time.perf_counter()
-    chunk_c = sync(f_chunk_c(c_params, frame, state, ctx, eid, key))
-    compile_s["chunk_cached_text"] = time.perf_counter() - t
-    res["cached_text_max_abs_diff"] = float(jnp.max(jnp.abs(chunk_c.astype(jnp.float32) - chunk.astype(jnp.float32))))
-    stages["chunk_cached_text"] = (f_chunk_c, (c_params, frame, state, ctx, eid, key))
-    # + Video-DiT block params sliced to 0..hook_block once (no per-call slice of the stacked params)
+    chunk_c = first_call("chunk_cached_text", f_chunk_c, c_params, frame, state, ctx, eid, key)
+    res["cached_text_max_abs_diff"] = max_diff(chunk_c, chunk)
+    # + Video-DiT block params sliced to 0..hook_block once (no per-call slice of the stacked params);
+    # the same program as chunk_cached_text, so no compile time of its own
     s_params = truncate_video_blocks(c_cfg, c_params)
     chunk_s = sync(f_chunk_c(s_params, frame, state, ctx, eid, key))
-    res["serving_max_abs_diff"] = float(jnp.max(jnp.abs(chunk_s.astype(jnp.float32) - chunk.astype(jnp.float32))))
+    res["serving_max_abs_diff"] = max_diff(chunk_s, chunk)
     stages["chunk_serving"] = (f_chunk_c, (s_params, frame, state, ctx, eid, key))
     if args.unroll:
         # the serving layout with the block scan fully unrolled (what Policy.create compiles)
         u_video = dataclasses.replace(c_cfg.video, scan_unroll=c_cfg.video.num_blocks)
         u_model = MotionWAM(dataclasses.replace(c_cfg, video=u_video))
         f_chunk_u = jax.jit(lambda p, *a: u_model.apply({"params": p}, *a, method=MotionWAM.sample_actions))
-        t = time.perf_counter()
-        chunk_u = sync(f_chunk_u(s_params, frame, state, ctx, eid, key))
-        compile_s["chunk_serving_unrolled"] = time.perf_counter() - t
-        res["unrolled_max_abs_diff"] = float(jnp.max(jnp.abs(chunk_u.astype(jnp.float32) - chunk_s.astype(jnp.float32))))
-        stages["chunk_serving_unrolled"] = (f_chunk_u, (s_params, frame, state, ctx, eid, key))
+        chunk_u = first_call("chunk_serving_unrolled", f_chunk_u, s_params, frame, state, ctx, eid, key)
+        res["unrolled_max_abs_diff"] = max_diff(chunk_u, chunk_s)
         f_video_u = jax.jit(lambda p, *a: u_model.apply(
             {"params": p}, *a, method=lambda mod, c, x, k: mod.video_features(c, x, k)))
-        t = time.perf_counter()
-        sync(f_video_u(s_params, cond, ctx, key))
-        compile_s["video_hooked_unrolled"] = time.perf_counter() - t
-        stages["video_hooked_unrolled"] = (f_video_u, (s_params, cond, ctx, key))
+        first_call("video_hooked_unrolled", f_video_u, s_params, cond, ctx, key)
     if args.iterative_steps > 1:
         it_model = MotionWAM(dataclasses.replace(m, wam=dataclasses.replace(m.wam, future_flow_steps=args.iterative_steps)))
         f_it = jax.jit(lambda p, *a: it_model.apply({"params": p}, *a, method=MotionWAM.sample_actions))
-        t = time.perf_counter()
-        sync(f_it(params, frame, state, rows, eid, key))
-        compile_s[f"chunk_iterative_{args.iterative_steps}"] = time.perf_counter() - t
-        stages[f"chunk_iterative_{args.iterative_steps}"] = (f_it, (params, frame, state, rows, eid, key))
+        first_call(f"chunk_iterative_{args.iterative_steps}", f_it, params, frame, state, rows, eid, key)
     res["compile_s"] = compile_s
     _log(f"compiled: {compile_s}")
 
@@ -532,7 +520,9 @@ def run(cfg, args: BenchArgs) -> dict:
             ratios[f"torch_{tname.replace('/', '_')}_over_jax_chunk"] = tt[tname]["median_ms"] / jt["chunk"]["median_ms"]
     res["ratios"] = ratios
     best = min(v["median_ms"] for k, v in jt.items() if k.startswith("chunk") and "iterative" not in k)
-    res["goal"] = (f"goal >= 100 Hz (10 ms) per chunk: {'MET' if best <= 10.0 else 'MISSED'} "
+    verdict = ("MET" if best <= 10.0 else "MISSED") if (cfg.name == "cosmos2b" and res["backend"] == "gpu") \
+        else "n/a (the goal is for cosmos2b on one H100/H200)"
+    res["goal"] = (f"goal >= 100 Hz (10 ms) per chunk: {verdict} "
                    f"(best JAX chunk {best:.2f} ms = {1e3 / best:.1f} Hz on {res['device']})")
     dump()
     _print(res)
