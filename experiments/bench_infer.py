@@ -102,6 +102,7 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
         dummy_prompt_rows,
         random_init,
         truncate_video_blocks,
+        unrolled_video_config,
     )
 
     m = cfg.model
@@ -175,8 +176,7 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
     stages["chunk_serving"] = (f_chunk_c, (s_params, frame, state, ctx, eid, key))
     if args.unroll:
         # the serving layout with the block scan fully unrolled (what Policy.create compiles)
-        u_video = dataclasses.replace(c_cfg.video, scan_unroll=c_cfg.video.num_blocks)
-        u_model = MotionWAM(dataclasses.replace(c_cfg, video=u_video))
+        u_model = MotionWAM(unrolled_video_config(c_cfg))
         f_chunk_u = jax.jit(lambda p, *a: u_model.apply({"params": p}, *a, method=MotionWAM.sample_actions))
         chunk_u = first_call("chunk_serving_unrolled", f_chunk_u, s_params, frame, state, ctx, eid, key)
         res["unrolled_max_abs_diff"] = max_diff(chunk_u, chunk_s)

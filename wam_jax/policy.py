@@ -187,8 +187,7 @@ class Policy:
             # only (exact; less memory, and no per-call slice of the stacked block params)
             tree = wam.truncate_video_blocks(model_cfg, tree)
         if unroll_blocks:
-            model_cfg = dataclasses.replace(
-                model_cfg, video=dataclasses.replace(model_cfg.video, scan_unroll=model_cfg.video.num_blocks))
+            model_cfg = wam.unrolled_video_config(model_cfg)
         if weights_dtype == "compute":
             tree = wam.inference_params(tree, jnp.dtype(cfg.model.compute_dtype))
         elif weights_dtype is not None:

@@ -316,6 +316,14 @@ def truncate_video_blocks(cfg: ModelConfig, params: dict) -> dict:
     return {**params, "video": video}
 
 
+def unrolled_video_config(cfg: ModelConfig) -> ModelConfig:
+    """The config whose Video-DiT block scan compiles fully unrolled (``video.scan_unroll``): the same
+    numbers and params as ``cfg``, a straight-line program without a per-block device loop (serving)."""
+    import dataclasses
+
+    return dataclasses.replace(cfg, video=dataclasses.replace(cfg.video, scan_unroll=cfg.video.num_blocks))
+
+
 def cached_text_config(cfg: ModelConfig) -> ModelConfig:
     """The config of a model that takes pre-projected text contexts (B, N, crossattn_dim) as prompt rows.
 
