@@ -35,12 +35,30 @@ class BenchArgs:
     count_vae_flops: bool = True  # include the frozen VAE forward in model FLOPs (XLA cost analysis)
     profile_vae: bool = True
     out: str = "runs/bench_train.json"
+    # "remat:batch" points timed with ONE initialised state (e.g. "full:28 dots:12 none:8"); replaces
+    # the batches / auto_grow chain. Order them smallest-risk first: an out-of-memory point may take the
+    # donated state with it and end the sweep.
+    sweep: tuple[str, ...] = ()
 
 
 def parse_args(argv):
     from wam_jax.cli import parse_with_extra
 
     return parse_with_extra(BenchArgs, argv, default_preset="cosmos2b", description=__doc__, print_config=False)
+
+
+def parse_sweep(points) -> list[tuple[str, int]]:
+    """("full:28", "dots:12") -> [("full", 28), ("dots", 12)]; raises naming the bad entry."""
+    from wam_jax.models.video_dit import REMAT_POLICIES
+
+    out = []
+    for p in points:
+        remat, _, b = str(p).partition(":")
+        if remat not in REMAT_POLICIES or not b.isdigit() or int(b) < 1:
+            raise ValueError(f"--run.sweep entry {p!r} must be REMAT:BATCH with REMAT in {REMAT_POLICIES} and "
+                             "BATCH a positive integer, e.g. full:28")
+        out.append((remat, int(b)))
+    return out
 
 
 def _fmt_row(r: dict) -> str:
@@ -64,7 +82,12 @@ def main(argv=None) -> dict:
     t_start = time.perf_counter()
     vae_flops = metrics.vae_encode_flops(cfg.model) if args.count_vae_flops else None
     results, errors = [], []
-    tried = list(args.batches)
+    tried = [] if args.sweep else list(args.batches)
+    if args.sweep:
+        results, errors = bench.bench_sweep(
+            cfg, args.stage, parse_sweep(args.sweep), devices=jax.devices()[:1], steps=args.steps,
+            warmup=args.warmup, vae_flops=vae_flops,
+            on_result=lambda r: print(json.dumps({k: v for k, v in r.items() if k != "step_times_s"}), flush=True))
     i = 0
     while i < len(tried):
         b = tried[i]

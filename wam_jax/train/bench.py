@@ -45,22 +45,70 @@ def device_capacity_bytes(device) -> float:
 def bench_step(cfg: configs.Config, stage: int, per_device_batch: int, *, devices=None, data: int = 1,
                steps: int = 5, warmup: int = 2, vae_flops: float | None = None) -> dict[str, Any]:
     """Compile and time the stage's train step on ``devices`` (mesh data x fsdp, fsdp = rest)."""
-    from wam_jax.train.loop import Trainer, example_batch, select_batch
-    from wam_jax.train.plan import table_spec
+    return bench_sweep(cfg, stage, [(cfg.train.remat, per_device_batch)], devices=devices, data=data,
+                       steps=steps, warmup=warmup, vae_flops=vae_flops, raise_errors=True)[0][0]
+
+
+def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple[str, int]], *, devices=None, data: int = 1,
+                steps: int = 5, warmup: int = 2, vae_flops: float | None = None,
+                raise_errors: bool = False, on_result=None) -> tuple[list[dict[str, Any]], list[str]]:
+    """Time the step at each ``(remat, per_device_batch)`` point with ONE initialised state.
+
+    The state (params, optimizer state, EMA) does not depend on the remat policy or the batch, so it is
+    initialised once (at full size the init is minutes of device time) and carried from point to point:
+    each step donates it and returns the next one. A point that fails (e.g. out of memory) is an entry
+    in the returned error list and the sweep goes on (``raise_errors`` re-raises instead).
+    ``device_peak_gib`` is the process-wide peak so far; ``compiled_*_gib`` is the point's own.
+    """
+    from wam_jax.train.loop import Trainer
 
     devices = list(jax.devices() if devices is None else devices)
     mesh_cfg = dataclasses.replace(cfg.mesh, data=data, fsdp=-1, tensor=1)
     cfg = dataclasses.replace(cfg, mesh=mesh_cfg)
     mesh = sharding.make_mesh(mesh_cfg, devices)
+    state, init_s = None, float("nan")
+    results, errors = [], []
+    for remat, b in points:
+        pcfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, remat=remat))
+        try:
+            tr = Trainer(pcfg, stage, mesh, _table_spec(pcfg))
+            if state is None:
+                t0 = time.perf_counter()
+                state = jax.block_until_ready(tr.init(jax.random.PRNGKey(0)))
+                init_s = time.perf_counter() - t0
+                print(f"[bench] stage {stage} on {mesh.size} device(s): state initialised in {init_s:.0f}s",
+                      flush=True)
+            r, state = _time_point(tr, pcfg, stage, b, mesh, state, devices, steps, warmup, vae_flops)
+            r["init_s"] = init_s
+            results.append(r)
+            if on_result is not None:
+                on_result(r)
+        except Exception as e:  # noqa: BLE001 - OOM at a batch size is a result, not a crash
+            if raise_errors:
+                raise
+            errors.append(f"remat {remat} batch {b}: {type(e).__name__}: {str(e)[:300]}")
+            print("FAILED", errors[-1], flush=True)
+            if state is not None and any(getattr(x, "is_deleted", lambda: False)()
+                                         for x in jax.tree.leaves(state)):
+                errors.append("the state was donated to the failed step; sweep stopped")
+                break
+        jax.clear_caches()
+    return results, errors
+
+
+def _table_spec(cfg: configs.Config) -> jax.ShapeDtypeStruct:
+    from wam_jax.train.plan import table_spec
+
+    return table_spec(cfg, 1)
+
+
+def _time_point(tr, cfg: configs.Config, stage: int, per_device_batch: int, mesh, state, devices,
+                steps: int, warmup: int, vae_flops: float | None) -> tuple[dict[str, Any], Any]:
+    """Compile and time one point; returns (result, the state after the last step)."""
+    from wam_jax.train.loop import example_batch, select_batch
+
     n = mesh.size
     gb = per_device_batch * sharding.data_parallel_size(mesh)
-    t0 = time.perf_counter()
-    tr = Trainer(cfg, stage, mesh, table_spec(cfg, 1))
-    state = tr.init(jax.random.PRNGKey(0))
-    jax.block_until_ready(state)
-    init_s = time.perf_counter() - t0
-    print(f"[bench] stage {stage} batch {per_device_batch}/device on {n} device(s): state initialised in "
-          f"{init_s:.0f}s", flush=True)
     host = select_batch(example_batch(cfg, gb, stage), stage)
     batch = {k: jax.device_put(v, sharding.batch_sharding(mesh, v.ndim)) for k, v in host.items()}
     table = jax.device_put(jnp.zeros(tr.table_spec.shape, tr.table_spec.dtype), sharding.replicated(mesh))
@@ -69,7 +117,8 @@ def bench_step(cfg: configs.Config, stage: int, per_device_batch: int, *, device
     t1 = time.perf_counter()
     compiled = fn.lower(state, batch, rng, table).compile()
     compile_s = time.perf_counter() - t1
-    print(f"[bench] step compiled in {compile_s:.0f}s", flush=True)
+    print(f"[bench] remat {cfg.train.remat} batch {per_device_batch}/device: step compiled in {compile_s:.0f}s",
+          flush=True)
     ma = compiled.memory_analysis()
     times = []
     for i in range(warmup + steps):
@@ -89,11 +138,11 @@ def bench_step(cfg: configs.Config, stage: int, per_device_batch: int, *, device
     cost = compiled.cost_analysis()
     if isinstance(cost, list | tuple):
         cost = cost[0] if cost else {}
-    return {
+    result = {
         "stage": stage, "devices": n, "device_kind": kind, "mesh": dict(mesh.shape),
         "per_device_batch": per_device_batch, "global_batch": gb, "remat": cfg.train.remat,
         "compute_dtype": cfg.model.compute_dtype, "attention": cfg.model.video.attention,
-        "init_s": init_s, "compile_s": compile_s, "step_times_s": times, **thr,
+        "compile_s": compile_s, "step_times_s": times, **thr,
         "flops_per_sample": flops.as_dict(), "vae_flops_counted": vae_flops is not None,
         "xla_flops_per_device_step": float((cost or {}).get("flops", float("nan"))),
         "peak_flops_per_device": peak, "loss": loss,
@@ -102,6 +151,7 @@ def bench_step(cfg: configs.Config, stage: int, per_device_batch: int, *, device
         "device_peak_gib": [b / GiB for b in device_peak_bytes(mesh.devices.flat)],
         "device_capacity_gib": device_capacity_bytes(devices[0]) / GiB,
     }
+    return result, state
 
 
 def bench_vae_encode(cfg: configs.Config, batch: int, *, steps: int = 3) -> dict[str, float]:
