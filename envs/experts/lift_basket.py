@@ -11,67 +11,128 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from envs import g1
+from envs.experts import common
 from envs.experts import wholebody as wb
-from envs.tasks.lift_basket import BASKET_IN, TABLE_HALF
+from envs.tasks.lift_basket import BASKET_IN, SHELF_H, TABLE_HALF
 
 REACH = 0.42  # heading-frame x of the grips while holding
+CLEAR = 0.02  # the far wall this far in front of the table top's edge: pulled out
+LIFT = 0.03  # the basket's floor this far above the table top while stepping in
+OVER = 0.06  # the basket's centre this far past the top's front edge: lower it
+PITCH_GAIN = 1.5  # the hands' pointing turns up by this times the basket's pitch
+LIFT_RATE = 0.08  # m/s pelvis rise while lifting (at the default 0.25 m/s the basket was wrenched out of the jaws)
 
 
-def plan(obs) -> wb.Plan:
-    """The whole-body targets of one query (a pure function of the observation)."""
+def _rot(q):
+    """(3, 3) rotation matrix of a wxyz quaternion."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return jnp.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def _plan(obs):
+    """(Plan, lifting): ``lifting`` while the held basket is raised (the pelvis then rises slowly)."""
     pr = obs["privileged"]
     b, table = pr["basket_pos"], pr["table_pos"]
     top = pr["table_height"]
-    grips = b[None] + pr["grip_offset"]  # (2, 3) left, right (basket yaw stays ~0)
+    rb = _rot(pr["basket_quat"])
+    # (2, 3) left, right with the basket's rotation: the unrotated offsets put a pitched basket's "grips"
+    # several cm from the hands, the hold check failed and the expert re-opened the jaws mid-lift
+    grips = b[None] + pr["grip_offset"] @ rb.T
+    gz = pr["grip_offset"][0, 2]
     sl, sr = pr["grasp_left"], pr["grasp_right"]
-    # 8 cm: while pulling, the closed hands slide ~5 cm down the grips; at 5 cm the expert re-opened them
-    held = wb.holding(obs, "left", grips[0], radius=0.08) & wb.holding(obs, "right", grips[1], radius=0.08)
+    # pull only once both jaws have closed on the grips (at 0.85 open, i.e. still closing, the pull started
+    # and a grip slid out of the loose jaws); closed on a 4 cm grip the opening reads ~0.44
+    held = (wb.holding(obs, "left", grips[0], radius=0.08, closed_below=0.6)
+            & wb.holding(obs, "right", grips[1], radius=0.08, closed_below=0.6))
     front = table[0] - TABLE_HALF[0]
     pt = wb.heading_dir(obs, *wb.FWD_DOWN)
     fy = jnp.asarray(wb.FINGERS_Y)
+    w_meas = wb.current(obs)[0][g1.WAIST]
 
     # --- grasp both grips
     gmid = grips.mean(0)
     vx, vy, wz, e_pos, e_yaw = wb.base_to(obs, jnp.stack([gmid[0] - REACH, gmid[1]]), 0.0)
-    walking = (e_pos > 0.05) | (e_yaw > 0.15)
+    dl, dr = jnp.linalg.norm(sl - grips[0]), jnp.linalg.norm(sr - grips[1])
+    # (not once the hands are at the grips: a basket nudged a few cm deeper made the robot stand up and
+    # walk, tearing the closing hands off the grips)
+    walking = ((e_pos > 0.05) | (e_yaw > 0.15)) & ~((dl < 0.08) & (dr < 0.08))
     h = wb.height_for(gmid[2])
     waist = jnp.array([0.0, 0.0, 0.2])
-    dl, dr = jnp.linalg.norm(sl - grips[0]), jnp.linalg.norm(sr - grips[1])
 
     def approach(site, g):
+        g = g - jnp.array([0.01, 0.0, 0.0])  # aim 1 cm short: the overshooting hands pushed the basket in
         pre = g - 0.06 * wb.world_from_heading(obs, pt)
         return jnp.where((jnp.linalg.norm(site - pre) < 0.03) | (jnp.linalg.norm(site - g) < 0.05), g, pre)
 
     # IK with the *measured* waist: squatting, the torso pitches ~0.5 rad although 0.2 is planned, so IK
     # for the planned waist left both hands ~10-15 cm below and behind the grips
-    w_meas = wb.current(obs)[0][g1.WAIST]
     ql = wb.reach(obs, "left", approach(sl, grips[0]), h, w_meas, pt, fy)
     qr = wb.reach(obs, "right", approach(sr, grips[1]), h, w_meas, pt, fy)
-    close = (dl < 0.03) & (dr < 0.03)
+    # each hand closes on its own grip and stays closed near it: waiting for both within 3 cm at once, the
+    # first hand drifted on and pushed the basket deeper under the table
+    # (and only within 2.5 cm of its height: the pads are 3.6 cm tall, the grip 5 cm)
+    close_l = ((dl < 0.03) & (jnp.abs(sl[2] - grips[0, 2]) < 0.025)) | ((wb.opening(obs, "left") < 0.85) & (dl < 0.06))
+    close_r = ((dr < 0.03) & (jnp.abs(sr[2] - grips[1, 2]) < 0.025)) | ((wb.opening(obs, "right") < 0.85) & (dr < 0.06))
     grab = wb.Plan(vx=vx * 0, vy=vy * 0, wz=wz * 0, height=h, waist=waist, arm_l=ql, arm_r=qr,
-                   grip=jnp.where(close, 0.0, 1.0) * jnp.ones(2))
+                   grip=jnp.where(jnp.stack([close_l, close_r]), 0.0, 1.0))
     grab = wb.select(walking, wb.standing(vx, vy, wz), grab)
 
     # --- holding: pull out (step back), lift, step in, lower, release
-    under = b[0] + BASKET_IN[0] > front - 0.03  # far wall still under the table top
-    lifted = b[2] > top + 0.02
-    over = b[0] - BASKET_IN[0] > front + 0.03  # near wall past the table's front edge
-    lift_z = top + 0.16 + pr["grip_offset"][0, 2]
-    zt = jnp.where(under, gmid[2], jnp.where(over, top + 0.015 + pr["grip_offset"][0, 2], lift_z))
-    goal_x = jnp.where(under, front - BASKET_IN[0] - 0.08, front + BASKET_IN[0] + 0.1)
-    vx2 = jnp.where(under, -0.15, jnp.where(lifted & ~over, 0.15, 0.0))
-    vx2 = jnp.where(~under & ~lifted, 0.0, vx2)
-    del goal_x
-    hh = wb.height_for(zt)
-    hold_l = jnp.stack([sl[0], sl[1], zt])
-    hold_r = jnp.stack([sr[0], sr[1], zt])
-    ql2 = wb.reach(obs, "left", hold_l, hh, w_meas, pt, fy)
-    qr2 = wb.reach(obs, "right", hold_r, hh, w_meas, pt, fy)
-    release = over & (b[2] < top + 0.03) & (b[2] > top - 0.02)
-    carry = wb.Plan(vx=vx2, vy=jnp.float32(0.0), wz=jnp.float32(0.0), height=hh, waist=jnp.zeros(3), arm_l=ql2,
+    # the basket's lowest corner (it may pitch far-end-down in the jaws) must clear the top
+    low = b[2] - (2 * BASKET_IN[0] + 0.016) * jnp.maximum(-rb[2, 0], 0.0)
+    up = low > top - 0.03  # at the top's height (the basket starts below it, already inside its x range)
+    # far wall not yet clear of the table top, basket still at the shelf (once lifted off it, it never counts
+    # as under again: swinging in the jaws, its centre moved back under and the hands were lowered again)
+    under = (b[0] + BASKET_IN[0] + 0.008 > front - CLEAR) & (b[2] < SHELF_H + 0.03)
+    lifted = low > top + LIFT - 0.02
+    over = (b[0] > front + OVER) & up
+    z_shelf = SHELF_H + 0.005 + gz  # the grips' height with the basket sliding on the shelf
+    z_lift = top + LIFT + gz
+    z_down = top + 0.01 + gz
+    zt = jnp.where(under, z_shelf, jnp.where(over, z_down, z_lift))
+    # the hands' target rises at most 5 cm above their measured height (arm and pelvis together lifted at ~1 m/s)
+    # and, lifting, they rise until the basket's lowest corner clears the top (it hangs lower than the
+    # grips' nominal offset: the grips slide 2-3 cm down the pads and the basket pitches 5-20 deg)
+    hz = (sl[2] + sr[2]) / 2
+    z_up = jnp.minimum(hz + jnp.clip(top + LIFT + 0.01 - low, -0.05, 0.05), 0.9)
+    zt = jnp.where(under | over, zt, z_up)
+    vx2 = jnp.where(under, -0.15, jnp.where(lifted & ~over, 0.12, 0.0))
+    hh = wb.height_for(jnp.where(under, z_shelf, z_lift))
+    # each hand's target is its grip, led back while pulling and forward while stepping in (fixed targets
+    # ahead of the pelvis jumped by the base's position error at the grasp and yanked a grip out of a hand)
+    lead = jnp.where(under, -0.03, jnp.where(vx2 > 0, 0.03, 0.0)) * wb.world_from_heading(obs, jnp.array([1.0, 0.0, 0.0]))
+    hold_l = (grips[0] + lead).at[2].set(zt)
+    hold_r = (grips[1] + lead).at[2].set(zt)
+    # keep the basket level: its pitch torque still creeps it round in the jaws (far end down, a few deg/s),
+    # so the hands' pointing is turned up by its measured pitch
+    pitch = jnp.clip(jnp.arcsin(jnp.clip(-rb[2, 0], -1.0, 1.0)), -0.3, 0.6)  # > 0: far end down
+    pitch = PITCH_GAIN * pitch
+    a = jnp.arctan2(-pt[2], pt[0]) - jnp.where(under, 0.0, pitch)
+    pt2 = jnp.stack([jnp.cos(a), jnp.float32(0.0), -jnp.sin(a)])
+    ql2 = wb.reach(obs, "left", hold_l, hh, w_meas, pt2, fy)
+    qr2 = wb.reach(obs, "right", hold_r, hh, w_meas, pt2, fy)
+    release = over & (low < top + 0.03)
+    # the waist keeps the grasp's pitch until the basket is out (straightening it at once jerked both hands
+    # off the grips: IK follows the measured waist, which lags)
+    carry = wb.Plan(vx=vx2, vy=jnp.float32(0.0), wz=jnp.float32(0.0), height=hh,
+                    waist=jnp.where(under, waist, jnp.zeros(3)), arm_l=ql2,
                     arm_r=qr2, grip=jnp.where(release, 1.0, 0.0) * jnp.ones(2))
-    return wb.select(held, carry, grab)
+    return wb.select(held, carry, grab), held & ~under
 
 
-policy = wb.token_policy(plan)  # (params, obs, rng) -> (16, 66) motion tokens + grippers
+def plan(obs) -> wb.Plan:
+    """The whole-body targets of one query (a pure function of the observation)."""
+    return _plan(obs)[0]
+
+
+def policy(params, obs, rng, horizon: int = common.HORIZON):
+    """(params, obs, rng) -> (16, 66) motion tokens + grippers; the pelvis rises at ``LIFT_RATE`` while
+    the basket is lifted."""
+    del rng
+    p, lifting = _plan(obs)
+    return wb.chunk(params, obs, p, horizon, height_rate=jnp.where(lifting, LIFT_RATE, wb.HEIGHT_RATE))
+
+
 hierarchical_policy = wb.hierarchical_policy(plan)  # -> (16, 25) upper joints + base command + grippers
