@@ -18,6 +18,10 @@ PUSH_TO = 0.34  # m of cart travel before loading (success needs 0.3; it rolls o
 RAISE_XY = (0.12, 0.15)  # heading-frame hand waypoint next to the body, behind the table's edge (left hand)
 DROP_Z = BIN_Z + 0.29
 PUSH_SPEED = 0.2
+# the grasp site aims this far above the clothes' centre, and the jaws close within 2 cm of that height:
+# pointing forward-down the pads reach 2.6 cm below the site, so with the site at the centre of the 5 cm
+# tall item the fingertips hit the table top, the hand hovered 3-5 cm up and never closed
+GRASP_LIFT = 0.012
 
 
 def plan(obs) -> wb.Plan:
@@ -42,7 +46,8 @@ def plan(obs) -> wb.Plan:
     # 6 cm width; turned toward the clothes (~0.7 rad) they met its 11 cm diagonal, wider than the jaws
     yaw_p = ctl.yaw_of(pr["cloth_quat"])
     yaw_p = yaw_p - jnp.round(yaw_p / jnp.pi) * jnp.pi
-    pick, _ = wb.grasp(obs, SIDE, cloth, wb.spot_for(cloth[:2], yaw_p, HAND), yaw_p)
+    pick, _ = wb.grasp(obs, SIDE, cloth, wb.spot_for(cloth[:2], yaw_p, HAND), yaw_p, lift=GRASP_LIFT,
+                       close_z=GRASP_LIFT + 0.02, close_at=0.035)
     # the hanging hand starts below the table top, under its near edge (it crept along the edge for ~8 s):
     # first lift it, close to the body, above the top
     site = pr[f"grasp_{SIDE}"]

@@ -9,7 +9,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from envs.experts import wholebody as wb
-from envs.tasks.retrieve_item import BAG_HALF, DRAWER_IN, DRAWER_Z
+from envs.tasks.retrieve_item import BAG_HALF, CAB_H, DRAWER_IN, DRAWER_Z
 
 SIDE = "right"
 HAND = (0.44, -0.15)
@@ -19,6 +19,13 @@ WAIST_PITCH = 0.3
 FRONT_CLEAR = 0.09  # hand height above the bag before squatting (clears the drawer front's top edge)
 PUSH_REACH = 0.40  # heading-frame x of the drawer front from the pelvis while pushing
 PUSH_DZ = 0.06  # push height above the drawer floor (the front spans -0.03..0.1)
+# grasp-site heights above the cabinet's top while lifting out of the drawer / walking to the table: the
+# bag hangs 3-6 cm below the site (it slides down the jaws), and carried at the table's height + 0.11
+# (0.05 under the cabinet's top) it hit the cabinet's top edge / left side while the robot turned to the
+# table and was knocked out of the jaws. (Lower than the table top + 0.1 it hit the table's edge.)
+LIFT_ABOVE = 0.06
+CARRY_ABOVE = 0.09
+RETREAT = 0.12  # after the release the open hand rises this far above the bag before the arm swings away
 
 
 def plan(obs) -> wb.Plan:
@@ -51,7 +58,7 @@ def plan(obs) -> wb.Plan:
     place_pt = jnp.stack([table[0] - 0.06, table[1] - 0.11, pr["table_height"] + BAG_HALF[2] + 0.05])
     yaw_t = wb.facing(obs, place_pt[:2], 0.35)
     place = wb.carry(obs, SIDE, place_pt, wb.spot_for(place_pt[:2], yaw_t, HAND_PLACE), yaw_t, release_z=0.04,
-                     lift_to=pr["table_height"] + 0.08, carry_z=pr["table_height"] + 0.11)  # lower, it hit the edge
+                     lift_to=CAB_H + LIFT_ABOVE, carry_z=CAB_H + CARRY_ABOVE)
 
     # push the drawer front (right of the handle) in until it is shut: the hand stays just past the
     # front's current face and the base follows the front in (an arm-only push from a fixed spot ran out of
@@ -74,6 +81,13 @@ def plan(obs) -> wb.Plan:
     push = wb.Plan(vx=jnp.where(step_in, vx, 0.0), vy=jnp.where(step_in, vy, 0.0), wz=wz, height=h, waist=waist,
                    arm_l=wb.rest_arm("left"), arm_r=q, grip=jnp.array([1.0, 0.0]))
     push = wb.select(walking, wb.standing(vx, vy, wz), push)
+
+    # just released on the table: the open hand first rises straight up (swinging down to the rest pose,
+    # the fingers dragged the bag off the table's edge)
+    near_bag = (jnp.linalg.norm(site[:2] - bag[:2]) < 0.12) & (site[2] < bag[2] + RETREAT)
+    q_ret = wb.reach(obs, SIDE, bag.at[2].add(RETREAT + 0.03), wb.height_for(bag[2]), jnp.zeros(3),
+                     wb.heading_dir(obs, *wb.FWD_DOWN), jnp.asarray(wb.FINGERS_Y))
+    push = wb.select(near_bag, wb.with_arm(wb.standing(0.0, 0.0, 0.0, wb.height_for(bag[2])), SIDE, q_ret, 1.0), push)
 
     plan = wb.select(pr["bag_on_table"] & ~held, push, wb.select(held, place, pick))
     return plan
