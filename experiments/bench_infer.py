@@ -16,7 +16,11 @@ in the compute dtype (no checkpoint, no host copy of 2B weights). Measured, each
   * ``chunk_serving``: + Video-DiT block params sliced to blocks 0..hook_block once
     (:func:`wam_jax.models.wam.truncate_video_blocks`), the layout a policy server would hold;
   * ``chunk_serving_unrolled`` / ``video_hooked_unrolled`` (``--run.unroll``, default on): the same with
-    the block scan unrolled (``video.scan_unroll``), what ``Policy.create`` compiles;
+    the block scan unrolled (``video.scan_unroll``);
+  * ``chunk_time_cond``: + the flow-time constants (timestep embeddings and every block's AdaLN
+    modulation) computed once (:func:`wam_jax.models.wam.serving_time_conditioning`);
+  * ``chunk_policy`` / ``motion_4steps_time_cond``: + one fused q/k/v kernel per self-attention
+    (:func:`wam_jax.models.wam.fuse_qkv`): what ``Policy.create`` compiles;
   * ``--run.profile-dir DIR``: a device trace of the fastest chunk variant, its busiest ops in the JSON;
   * the PyTorch reference in the same process: diffusers ``AutoencoderKLWan`` (one frame) +
     ``CosmosTransformer3DModel`` built with hook_block + 1 blocks (output = block-k activations) + a
@@ -55,6 +59,7 @@ class BenchArgs:
     torch_compile_deadline_s: float = 300.0  # skip torch.compile when the run is older than this
     policy: bool = True  # also time Policy.infer and the WebSocket round trip (experiments.bench_policy)
     unroll: bool = True  # also time the serving chunk with the Video-DiT block scan unrolled
+    quick: bool = False  # only the serving variants: vae_encode, *_unrolled, motion_4steps*, chunk_policy
     profile_dir: str = ""  # write a device trace of the fastest chunk variant here (+ top kernels in the JSON)
 
 
@@ -100,7 +105,9 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
         cache_text,
         dummy_batch,
         dummy_prompt_rows,
+        fuse_qkv,
         random_init,
+        serving_time_conditioning,
         truncate_video_blocks,
         unrolled_video_config,
     )
@@ -155,34 +162,58 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
         return float(jnp.max(jnp.abs(x.astype(jnp.float32) - y.astype(jnp.float32))))
 
     cond = first_call("vae_encode", f_vae, params, frame)
-    feats = first_call("video_hooked", f_video, params, cond, rows, key)
-    acts = first_call("motion_4steps", f_motion, params, feats, state, eid, key)
-    chunk = first_call("chunk", f_chunk, params, frame, state, rows, eid, key)
-    res["shapes"] = {"cond_latent": list(cond.shape), "features": list(feats.shape), "actions": list(chunk.shape)}
-    if not (np.isfinite(np.asarray(chunk, np.float32)).all() and np.isfinite(np.asarray(acts, np.float32)).all()):
-        raise RuntimeError("non-finite actions from the random-param chunk; the benchmark would time garbage")
-
-    # text projection cached once per prompt (exact; see wam.cache_text)
+    # text projection cached once per prompt (exact; see wam.cache_text); blocks 0..hook_block sliced once
     c_cfg, c_params, ctx = cache_text(m, params, rows)
-    c_model = MotionWAM(c_cfg)
-    f_chunk_c = jax.jit(lambda p, *a: c_model.apply({"params": p}, *a, method=MotionWAM.sample_actions))
-    chunk_c = first_call("chunk_cached_text", f_chunk_c, c_params, frame, state, ctx, eid, key)
-    res["cached_text_max_abs_diff"] = max_diff(chunk_c, chunk)
-    # + Video-DiT block params sliced to 0..hook_block once (no per-call slice of the stacked params);
-    # the same program as chunk_cached_text, so no compile time of its own
     s_params = truncate_video_blocks(c_cfg, c_params)
-    chunk_s = sync(f_chunk_c(s_params, frame, state, ctx, eid, key))
-    res["serving_max_abs_diff"] = max_diff(chunk_s, chunk)
-    stages["chunk_serving"] = (f_chunk_c, (s_params, frame, state, ctx, eid, key))
-    if args.unroll:
-        # the serving layout with the block scan fully unrolled (what Policy.create compiles)
-        u_model = MotionWAM(unrolled_video_config(c_cfg))
-        f_chunk_u = jax.jit(lambda p, *a: u_model.apply({"params": p}, *a, method=MotionWAM.sample_actions))
-        chunk_u = first_call("chunk_serving_unrolled", f_chunk_u, s_params, frame, state, ctx, eid, key)
-        res["unrolled_max_abs_diff"] = max_diff(chunk_u, chunk_s)
+    u_model = MotionWAM(unrolled_video_config(c_cfg))
+    if args.quick:
         f_video_u = jax.jit(lambda p, *a: u_model.apply(
             {"params": p}, *a, method=lambda mod, c, x, k: mod.video_features(c, x, k)))
-        first_call("video_hooked_unrolled", f_video_u, s_params, cond, ctx, key)
+        feats = first_call("video_hooked_unrolled", f_video_u, s_params, cond, ctx, key)
+    else:
+        feats = first_call("video_hooked", f_video, params, cond, rows, key)
+    acts = first_call("motion_4steps", f_motion, params, feats, state, eid, key)
+    if not np.isfinite(np.asarray(acts, np.float32)).all():
+        raise RuntimeError("non-finite actions from the random-param chunk; the benchmark would time garbage")
+    chunk_s = None
+    if not args.quick:
+        chunk = first_call("chunk", f_chunk, params, frame, state, rows, eid, key)
+        res["shapes"] = {"cond_latent": list(cond.shape), "features": list(feats.shape), "actions": list(chunk.shape)}
+        c_model = MotionWAM(c_cfg)
+        f_chunk_c = jax.jit(lambda p, *a: c_model.apply({"params": p}, *a, method=MotionWAM.sample_actions))
+        chunk_c = first_call("chunk_cached_text", f_chunk_c, c_params, frame, state, ctx, eid, key)
+        res["cached_text_max_abs_diff"] = max_diff(chunk_c, chunk)
+        # + Video-DiT block params sliced to 0..hook_block once (no per-call slice of the stacked params);
+        # the same program as chunk_cached_text, so no compile time of its own
+        chunk_s = sync(f_chunk_c(s_params, frame, state, ctx, eid, key))
+        res["serving_max_abs_diff"] = max_diff(chunk_s, chunk)
+        stages["chunk_serving"] = (f_chunk_c, (s_params, frame, state, ctx, eid, key))
+    if args.unroll or args.quick:
+        # the serving layout with the block scan fully unrolled
+        f_chunk_u = jax.jit(lambda p, *a: u_model.apply({"params": p}, *a, method=MotionWAM.sample_actions))
+        chunk_u = first_call("chunk_serving_unrolled", f_chunk_u, s_params, frame, state, ctx, eid, key)
+        if chunk_s is not None:
+            res["unrolled_max_abs_diff"] = max_diff(chunk_u, chunk_s)
+        if not args.quick:
+            f_video_u = jax.jit(lambda p, *a: u_model.apply(
+                {"params": p}, *a, method=lambda mod, c, x, k: mod.video_features(c, x, k)))
+            first_call("video_hooked_unrolled", f_video_u, s_params, cond, ctx, key)
+        # + the flow-time constants computed once (wam.serving_time_conditioning): what Policy.create compiles
+        tc = serving_time_conditioning(c_cfg, s_params)
+        f_chunk_t = jax.jit(lambda p, t, *a: u_model.apply({"params": p}, *a, time_cond=t,
+                                                           method=MotionWAM.sample_actions))
+        chunk_t = first_call("chunk_time_cond", f_chunk_t, s_params, tc, frame, state, ctx, eid, key)
+        res["time_cond_max_abs_diff"] = max_diff(chunk_t, chunk_u)
+        # + one fused q/k/v kernel per self-attention (wam.fuse_qkv): what Policy.create compiles
+        f_params = fuse_qkv(s_params)
+        f_chunk_f = jax.jit(lambda p, t, *a: u_model.apply({"params": p}, *a, time_cond=t,
+                                                           method=MotionWAM.sample_actions))
+        chunk_f = first_call("chunk_policy", f_chunk_f, f_params, tc, frame, state, ctx, eid, key)
+        res["policy_layout_max_abs_diff"] = max_diff(chunk_f, chunk_u)
+        f_motion_t = jax.jit(lambda p, t, *a: u_model.apply(
+            {"params": p}, *a, method=lambda mod, f, s, e, k: mod.motion.sample(mod.motion.context(s, f, e), k,
+                                                                             time_cond=t["motion"])))
+        first_call("motion_4steps_time_cond", f_motion_t, f_params, tc, feats, state, eid, key)
     if args.iterative_steps > 1:
         it_model = MotionWAM(dataclasses.replace(m, wam=dataclasses.replace(m.wam, future_flow_steps=args.iterative_steps)))
         f_it = jax.jit(lambda p, *a: it_model.apply({"params": p}, *a, method=MotionWAM.sample_actions))
@@ -204,7 +235,12 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
     if args.profile_dir:
         best = min(timing, key=lambda k: timing[k]["median_ms"] if k.startswith("chunk") else math.inf)
         res["profile"] = _profile(stages[best], best, args.profile_dir, sync)
-    res["stage_sum_ms"] = sum(timing[k]["median_ms"] for k in ("vae_encode", "video_hooked", "motion_4steps"))
+    parts = ("vae_encode", "video_hooked", "motion_4steps")
+    if all(k in timing for k in parts):
+        res["stage_sum_ms"] = sum(timing[k]["median_ms"] for k in parts)
+    parts = ("vae_encode", "video_hooked_unrolled", "motion_4steps_time_cond")
+    if all(k in timing for k in parts):
+        res["policy_stage_sum_ms"] = sum(timing[k]["median_ms"] for k in parts)
     return res
 
 

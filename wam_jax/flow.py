@@ -104,21 +104,23 @@ def repeat_batch(tree: Any, repeats: int) -> Any:
 
 
 # -------------------------------------------------------------------------------------- sampling
-def euler_sample(velocity_fn: Callable[[Array, Array], Array], x_init: Array, num_steps: int) -> Array:
+def euler_sample(velocity_fn: Callable[..., Array], x_init: Array, num_steps: int, *,
+                 with_step: bool = False) -> Array:
     """Integrate ``dx/dt = v`` from ``t = 1`` (``x_init`` = noise) to ``t = 0`` with ``num_steps`` steps.
 
     Args:
       velocity_fn: ``(x, t) -> v`` with ``x`` shaped like ``x_init`` and ``t`` a (B,) f32 array.
       x_init: (B, ...) starting noise.
       num_steps: N; step i evaluates at ``t = 1 - i/N`` and updates ``x <- x - v / N``.
+      with_step: call ``velocity_fn(x, t, i)`` with the step index i (for per-step precomputed inputs).
 
     Returns ``x`` at ``t = 0`` in ``x_init``'s dtype. The loop is unrolled (N is small and static),
     which lets XLA fuse across steps and lets Flax modules be called inside ``velocity_fn``.
     """
     x = x_init.astype(jnp.float32)
     dt = 1.0 / num_steps
-    for t in inference_times(num_steps):
+    for i, t in enumerate(inference_times(num_steps)):
         tb = jnp.full((x.shape[0],), t, jnp.float32)
-        v = velocity_fn(x.astype(x_init.dtype), tb)
+        v = velocity_fn(x.astype(x_init.dtype), tb, *((i,) if with_step else ()))
         x = x - dt * v.astype(jnp.float32)
     return x.astype(x_init.dtype)

@@ -8,7 +8,7 @@ Two ways to use it::
     out["actions"]        # (H, 66) float32, UN-normalised (64 motion-token values + 2 grippers)
     out["motion_tokens"]  # (H, 2, 32) float32, the token values snapped to the FSQ grid k/16
     out["grippers"]       # (H, 2) float32
-    out["policy_timing"]  # {"infer_ms", "h2d_ms", "compute_ms", "d2h_ms", "batch_size"}
+    out["policy_timing"]  # {"infer_ms", "h2d_ms", "compute_ms", "d2h_ms", "batch_size"} (see run_batch)
 
     # pure JAX (the MJX evaluator uses exactly this; jit- and vmap-able):
     actions = jax.jit(policy.sample_fn)(policy.params, obs_batch, rng)   # (B, H, 66) un-normalised
@@ -27,8 +27,9 @@ Observation of :meth:`Policy.infer` (one robot step, unbatched; also the server'
 ``obs_batch`` of :meth:`Policy.sample_fn` (the TEAM contract): ``{"image": uint8 (B, S, S*V, 3),
 "state": f32 (B, 64) normalised, "prompt_id": int32 (B,), "embodiment_id": int32 (B,)}``. ``params`` is
 :attr:`Policy.params` = ``{"model": model params, "prompts": prompt-table rows (P, ...),
-"action_scale": (E, 66), "action_offset": (E, 66)}``: prompt rows and the per-embodiment affine action
-de-normalisation travel as arrays, so nothing large is baked into the compiled program and another
+"action_scale": (E, 66), "action_offset": (E, 66)}`` and optionally ``"time_cond"`` (the flow-time
+constants of ``wam.serving_time_conditioning``, built by :meth:`Policy.create`): prompt rows, the
+per-embodiment affine action de-normalisation and the constants travel as arrays, so nothing large is baked into the compiled program and another
 checkpoint of the same shape reuses the compilation.
 
 This module imports jax/flax and the model, never mujoco, torch or grain.
@@ -73,7 +74,7 @@ def _sample(model_cfg, params: dict, obs_batch: dict, rng: jax.Array) -> jax.Arr
     rows = jnp.take(params["prompts"], jnp.asarray(obs_batch["prompt_id"], jnp.int32), axis=0)
     x = MotionWAM(model_cfg).apply({"params": params["model"]}, obs_batch["image"],
                                    jnp.asarray(obs_batch["state"], jnp.float32), rows, eid, rng,
-                                   method=MotionWAM.sample_actions)
+                                   time_cond=params.get("time_cond"), method=MotionWAM.sample_actions)
     scale = jnp.take(params["action_scale"], eid, axis=0)[:, None, :]
     offset = jnp.take(params["action_offset"], eid, axis=0)[:, None, :]
     return x.astype(jnp.float32) * scale + offset
@@ -111,7 +112,7 @@ class Policy:
       state_fn_jax: the same transform in jnp (for :meth:`sample_fn_raw`), or None.
       raw_state_dim: length of the raw state vector ``state_fn`` expects.
       max_batch: most observations per device call (server batching); batches are padded to powers of 2.
-      seed: seed of the policy's own PRNG stream (one split per call).
+      seed: seed of the policy's own PRNG stream (call i uses the raw key [seed, i]).
       metadata: extra entries for :attr:`metadata` (sent to WebSocket clients on connect).
       model_cfg: the ModelConfig that ``params["model"]`` belongs to (default ``cfg.model``;
         :meth:`create` passes the cached-text config).
@@ -146,7 +147,10 @@ class Policy:
         self.image_shape = (w.image_size, w.image_size * w.num_views, 3)
         self.horizon, self.action_dim, self.state_dim = m.horizon, m.action_dim, m.state_dim
         self.params = jax.device_put(params)
-        self._rng = jax.random.PRNGKey(seed)
+        # the per-call key is made on the host (a raw threefry key [seed, call counter]): no device
+        # dispatch of its own before each chunk
+        self._seed = np.uint32(seed & 0xFFFFFFFF)
+        self._calls = 0
         # shared by every Policy of the same inference ModelConfig (params are arguments): a second
         # checkpoint of the same shape, or a second Policy object, reuses the compiled programs
         self.jit_sample_fn = _jitted_sample(self.model_cfg)
@@ -157,7 +161,8 @@ class Policy:
     @classmethod
     def create(cls, cfg: Config, model_params: dict, prompts: Sequence[str], prompt_rows, *,
                action_scale=None, action_offset=None, cache_text: bool = True,
-               weights_dtype: str | None = "compute", unroll_blocks: bool = True, **kw) -> Policy:
+               weights_dtype: str | None = "compute", unroll_blocks: bool = True,
+               precompute_time_cond: bool = True, fuse_projections: bool = True, **kw) -> Policy:
         """From model params in memory (training layout, top-level ``video/vae/text/motion``).
 
         Args:
@@ -171,6 +176,11 @@ class Policy:
             (``wam.inference_params``; no-op for fp32 compute), None keeps fp32 master weights.
           unroll_blocks: compile the Video-DiT block scan fully unrolled (``video.scan_unroll``): the
             same numbers as the rolled loop, without its per-block loop overhead at batch-1 latency.
+          precompute_time_cond: compute the flow-time constants (timestep embeddings, every block's
+            AdaLN modulation; ``wam.serving_time_conditioning``) once now instead of in every chunk:
+            the same numbers. One-pass regime (``wam.future_flow_steps == 1``) only; ignored otherwise.
+          fuse_projections: concatenate each self-attention's q/k/v kernels into one (``wam.fuse_qkv``):
+            one matmul instead of three, the same numbers.
         """
         from flax import linen as nn
 
@@ -188,6 +198,8 @@ class Policy:
             tree = wam.truncate_video_blocks(model_cfg, tree)
         if unroll_blocks:
             model_cfg = wam.unrolled_video_config(model_cfg)
+        if fuse_projections:
+            tree = wam.fuse_qkv(tree)
         if weights_dtype == "compute":
             tree = wam.inference_params(tree, jnp.dtype(cfg.model.compute_dtype))
         elif weights_dtype is not None:
@@ -195,6 +207,8 @@ class Policy:
         params = {
             "model": tree,
             "prompts": prompt_rows,
+            **({"time_cond": wam.serving_time_conditioning(model_cfg, tree)}
+               if precompute_time_cond and model_cfg.wam.future_flow_steps == 1 else {}),
             "action_scale": np.ones(shape, np.float32) if action_scale is None else np.asarray(action_scale, np.float32),
             "action_offset": np.zeros(shape, np.float32) if action_offset is None else np.asarray(action_offset, np.float32),
         }
@@ -309,13 +323,19 @@ class Policy:
         pid = self.prompt_id(check_prompt(obs))
         return _Prepared(np.ascontiguousarray(img), state.astype(np.float32), pid, self.embodiment_id)
 
-    def _next_rng(self) -> jax.Array:
-        self._rng, k = jax.random.split(self._rng)
-        return k
+    def _next_rng(self) -> np.ndarray:
+        self._calls += 1
+        return np.asarray([self._seed, self._calls & 0xFFFFFFFF], np.uint32)
 
     def run_batch(self, items: Sequence[_Prepared]) -> list[dict]:
         """Run prepared observations as ONE device call (padded to a power of two); blocks until the
-        results are on the host. Returns one output dict per item (see :meth:`infer`)."""
+        results are on the host. Returns one output dict per item (see :meth:`infer`).
+
+        ``policy_timing``: ``infer_ms`` the whole call; ``h2d_ms`` issuing the input copies (they are
+        asynchronous and overlap the dispatch); ``compute_ms`` from dispatch until the device result is
+        ready (includes waiting for the inputs); ``d2h_ms`` the result to host numpy (its copy is
+        started as soon as the result exists).
+        """
         n = len(items)
         b = bucket_size(n, self.max_batch)
         pad = [items[-1]] * (b - n)
@@ -328,9 +348,11 @@ class Policy:
         }
         with self._device_lock:
             t0 = time.perf_counter()
-            dev = jax.block_until_ready(jax.device_put(host))
+            dev = jax.device_put(host)
             t1 = time.perf_counter()
-            out = jax.block_until_ready(self.jit_sample_fn(self.params, dev, self._next_rng()))
+            out = self.jit_sample_fn(self.params, dev, self._next_rng())
+            out.copy_to_host_async()
+            out = jax.block_until_ready(out)
             t2 = time.perf_counter()
             actions = np.asarray(out)[:n]
             t3 = time.perf_counter()

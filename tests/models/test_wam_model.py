@@ -14,7 +14,9 @@ from wam_jax.models.wam import (
     cache_text,
     dummy_batch,
     dummy_prompt_rows,
+    fuse_qkv,
     random_init,
+    serving_time_conditioning,
 )
 
 CFG = get_config("tiny").model
@@ -103,6 +105,36 @@ def test_sample_actions_fixed_seed(env):
     assert a.shape == (B, CFG.motion.horizon, CFG.motion.action_dim) and np.isfinite(np.asarray(a)).all()
     np.testing.assert_array_equal(a, b)
     assert float(jnp.max(jnp.abs(a - c))) > 1e-3
+
+
+def test_precomputed_time_conditioning_and_fused_qkv_same_chunk(env):
+    """serving_time_conditioning (timestep embeddings + every AdaLN modulation of both DiTs, computed
+    once at batch 1) and fuse_qkv (one q/k/v kernel per self-attention) give the same chunk as the
+    training layout computing everything inside sample_actions, at batch B."""
+    model, params, batch, rows, _ = env
+    tc = serving_time_conditioning(CFG, params)
+    n_video = CFG.video.hook_block + 1
+    assert tc["video"]["block_mods"].shape == (n_video, 1, 3, 9 * CFG.video.model_channels)
+    assert tc["motion"]["block_mods"].shape == (CFG.motion.num_inference_steps, CFG.motion.num_blocks, 1,
+                                                2 * CFG.motion.width)
+    sample = jax.jit(lambda p, t, k: model.apply({"params": p}, batch["frames"][:, 0], batch["state"], rows,
+                                                 batch["embodiment_id"], k, time_cond=t,
+                                                 method=MotionWAM.sample_actions))
+    key = jax.random.PRNGKey(11)
+    np.testing.assert_allclose(sample(params, tc, key), sample(params, None, key), rtol=1e-5, atol=1e-5)
+    # the constants are really used: modulations of another flow time change the chunk
+    wrong = jax.tree.map(lambda a: a, tc)
+    wrong["motion"] = jax.tree.map(lambda a: a[::-1], tc["motion"])
+    assert float(jnp.max(jnp.abs(sample(params, wrong, key) - sample(params, tc, key)))) > 1e-3
+    with pytest.raises(ValueError, match="one-pass regime"):
+        serving_time_conditioning(_with_wam(future_flow_steps=2), params)
+    fused = fuse_qkv(params)
+    sa = fused["video"]["blocks"]["layers"]["self_attn"]
+    d = CFG.video.model_channels
+    assert "q_proj" not in sa and sa["qkv_proj"]["kernel"].shape == (CFG.video.num_blocks, d, 3 * d)
+    assert set(fused["motion"]["blocks_1"]["attn"]) == {"to_qkv", "to_out"}  # odd = self-attention
+    assert "to_qkv" not in fused["motion"]["blocks_0"]["attn"]  # even = cross-attention, unchanged
+    np.testing.assert_allclose(sample(fused, tc, key), sample(params, None, key), rtol=1e-5, atol=1e-5)
 
 
 def test_cached_text_and_iterative_features(env):

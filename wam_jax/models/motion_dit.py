@@ -141,6 +141,8 @@ class Attention(nn.Module):
         self.to_q = Linear(inner, ("embed", "heads"), self.dtype)
         self.to_k = Linear(inner, (None, "heads"), self.dtype)
         self.to_v = Linear(inner, (None, "heads"), self.dtype)
+        # serving layout (wam.fuse_qkv): self-attention with one (D, 3 inner) kernel, created only there
+        self.to_qkv = Linear(3 * inner, ("embed", "heads"), self.dtype)
         self.to_out = Linear(inner, ("heads", "embed"), self.dtype)
         self.drop = nn.Dropout(self.dropout)
 
@@ -152,8 +154,11 @@ class Attention(nn.Module):
         return self._split(self.to_k(context)), self._split(self.to_v(context))
 
     def __call__(self, x: Array, kv: tuple[Array, Array] | None, deterministic: bool) -> Array:
-        q = self._split(self.to_q(x))
-        k, v = self.project_kv(x) if kv is None else kv
+        if kv is None and self.has_variable("params", "to_qkv"):
+            q, k, v = (self._split(y) for y in jnp.split(self.to_qkv(x), 3, axis=-1))
+        else:
+            q = self._split(self.to_q(x))
+            k, v = self.project_kv(x) if kv is None else kv
         n = x.shape[0]
         if k.shape[0] != n:
             if n % k.shape[0]:
@@ -186,8 +191,13 @@ class MotionBlock(nn.Module):
     def project_kv(self, features: Array) -> tuple[Array, Array]:
         return self.attn.project_kv(features)
 
-    def __call__(self, x: Array, temb: Array, kv: tuple[Array, Array] | None, deterministic: bool) -> Array:
-        scale, shift = jnp.split(self.norm1(nn.silu(temb)), 2, axis=-1)  # fp32 (B, D) each
+    def modulation(self, temb: Array) -> Array:
+        """AdaLN (scale, shift) of the attention norm from the flow-time embedding: (B, D) -> (B, 2D) fp32."""
+        return self.norm1(nn.silu(temb))
+
+    def __call__(self, x: Array, mod: Array, kv: tuple[Array, Array] | None, deterministic: bool) -> Array:
+        """``mod`` (B|1, 2D): this block's :meth:`modulation`."""
+        scale, shift = jnp.split(mod, 2, axis=-1)  # fp32 (B, D) each
         h = layer_norm(x, 1e-5) * (1.0 + scale[:, None]) + shift[:, None]
         a = self.attn(h.astype(self.dtype), kv if self.cross else None, deterministic)
         x = x + self.attn_drop(a, deterministic=deterministic).astype(jnp.float32)
@@ -240,51 +250,75 @@ class MotionDiT(nn.Module):
         kvs = [blk.project_kv(feats) if blk.cross else None for blk in self.blocks]
         return {"state_token": s, "kv": kvs, "embodiment_id": embodiment_id}
 
-    def velocity(self, ctx: dict, noisy_actions: Array, t: Array, deterministic: bool = True) -> Array:
+    def time_conditioning(self, t: Array) -> dict:
+        """Everything :meth:`velocity` derives from the flow time alone: ``t`` (B,) ->
+        ``{"block_mods": (num_blocks, B, 2D), "out_mod": (B, 2D), "tau": (B, D)}`` fp32 (the per-block
+        AdaLN modulations, the final AdaLN's (shift, scale) and the action encoder's time sinusoid). The
+        sampler's times are fixed, so a policy computes these once per Euler step at load."""
+        c = self.cfg
+        bucket = time_bucket(t, c.num_timestep_buckets).astype(jnp.float32)  # (B,)
+        temb = self.time_lin2(nn.silu(self.time_lin1(sinusoid(bucket, 256, flip_sin_to_cos=True, shift=1.0))))
+        return {"block_mods": jnp.stack([blk.modulation(temb) for blk in self.blocks]),
+                "out_mod": self.norm_out(nn.silu(temb)),
+                "tau": sinusoid(bucket, c.width, flip_sin_to_cos=False, shift=0.0)}
+
+    def velocity(self, ctx: dict, noisy_actions: Array, t: Array, deterministic: bool = True,
+                 time_cond: dict | None = None) -> Array:
         """Velocity (B, H, A) f32 for ``noisy_actions`` (B, H, A) at flow time ``t`` (B,) given :meth:`context`.
 
         ``noisy_actions`` and ``t`` may hold r adjacent copies per context row (B = r * context batch; the
         repeated diffusion steps of :meth:`loss`): the context is used as is, never repeated.
+        ``time_cond``: :meth:`time_conditioning` of ``t`` (batch B or 1) precomputed, or None.
         """
         c = self.cfg
         B, H, A = noisy_actions.shape
         if A != c.action_dim or H > c.max_seq_len:
             raise ValueError(f"noisy_actions must be (B, H<={c.max_seq_len}, {c.action_dim}), got {noisy_actions.shape}")
         eid = ctx["embodiment_id"]
-        bucket = time_bucket(t, c.num_timestep_buckets).astype(jnp.float32)  # (B,)
-        temb = self.time_lin2(nn.silu(self.time_lin1(sinusoid(bucket, 256, flip_sin_to_cos=True, shift=1.0))))
+        tc = self.time_conditioning(t) if time_cond is None else time_cond
         # action encoder: the same bucket sinusoid on every token
         a = self.action_enc1(noisy_actions, eid)
-        tau = jnp.broadcast_to(sinusoid(bucket, c.width, flip_sin_to_cos=False, shift=0.0)[:, None, :],
-                               (B, H, c.width)).astype(a.dtype)
+        tau = jnp.broadcast_to(tc["tau"][:, None, :], (B, H, c.width)).astype(a.dtype)
         a = self.action_enc3(nn.swish(self.action_enc2(jnp.concatenate([a, tau], -1), eid)), eid)
         a = a.astype(jnp.float32) + self.pos_embed[:H][None]
         s = ctx["state_token"].astype(jnp.float32)
         s = jnp.repeat(s, B // s.shape[0], axis=0) if s.shape[0] != B else s
         x = jnp.concatenate([s, a], axis=1)  # (B, 1+H, D) fp32 residual
-        for blk, kv in zip(self.blocks, ctx["kv"], strict=True):
-            x = blk(x, temb, kv, deterministic)
-        shift, scale = jnp.split(self.norm_out(nn.silu(temb)), 2, axis=-1)
+        for i, (blk, kv) in enumerate(zip(self.blocks, ctx["kv"], strict=True)):
+            x = blk(x, tc["block_mods"][i], kv, deterministic)
+        shift, scale = jnp.split(tc["out_mod"], 2, axis=-1)
         x = layer_norm(x, 1e-6) * (1.0 + scale[:, None]) + shift[:, None]
         y = self.proj_out(x[:, -H:].astype(self.dtype))
         y = self.decoder2(nn.relu(self.decoder1(y, eid)), eid)
         return y.astype(jnp.float32)
 
-    def sample(self, ctx: dict, rng: Array, action_mask: Array | None = None) -> Array:
+    def sampler_time_conditioning(self, batch: int = 1) -> dict:
+        """:meth:`time_conditioning` at each Euler step of :meth:`sample`, stacked on a leading steps axis."""
+        steps = [self.time_conditioning(jnp.full((batch,), t, jnp.float32))
+                 for t in flow.inference_times(self.cfg.num_inference_steps)]
+        return jax.tree.map(lambda *xs: jnp.stack(xs), *steps)
+
+    def sample(self, ctx: dict, rng: Array, action_mask: Array | None = None,
+               time_cond: dict | None = None) -> Array:
         """Euler-integrate ``num_inference_steps`` steps from N(0, I) noise: (B, H, A) f32 actions.
 
         ``action_mask`` (B, H, A) or (A,) zeroes the padded dims of the noisy input at every step (as in
-        training, see :meth:`loss`) and of the result; None = every dim valid.
+        training, see :meth:`loss`) and of the result; None = every dim valid. ``time_cond``:
+        :meth:`sampler_time_conditioning` precomputed (same numbers), or None.
         """
         c = self.cfg
         b = ctx["state_token"].shape[0]
         noise = jax.random.normal(rng, (b, c.horizon, c.action_dim), jnp.float32)
         m = None if action_mask is None else jnp.broadcast_to(action_mask, noise.shape).astype(jnp.float32)
+        if time_cond is not None and time_cond["tau"].shape[0] != c.num_inference_steps:
+            raise ValueError(f"time_cond has {time_cond['tau'].shape[0]} steps, the sampler takes "
+                             f"motion.num_inference_steps = {c.num_inference_steps}")
 
-        def vf(x, t):
-            return self.velocity(ctx, x if m is None else x * m, t)
+        def vf(x, t, i):
+            tc = None if time_cond is None else jax.tree.map(lambda a: a[i], time_cond)
+            return self.velocity(ctx, x if m is None else x * m, t, time_cond=tc)
 
-        out = flow.euler_sample(vf, noise if m is None else noise * m, c.num_inference_steps)
+        out = flow.euler_sample(vf, noise if m is None else noise * m, c.num_inference_steps, with_step=True)
         return out if m is None else out * m
 
     def loss(self, ctx: dict, actions: Array, action_mask: Array, rng: Array, repeats: int = 1,

@@ -67,7 +67,11 @@ class AdaLNModulation(nn.Module):
 
 
 class Attention(nn.Module):
-    """Multi-head attention with QK RMSNorm; RoPE on q/k when ``angles`` is given."""
+    """Multi-head attention with QK RMSNorm; RoPE on q/k when ``angles`` is given.
+
+    Self-attention params may hold one fused ``qkv_proj`` kernel (D, 3D) instead of q/k/v_proj (the
+    serving layout of :func:`wam_jax.models.wam.fuse_qkv`): one matmul instead of three, same numbers.
+    """
 
     cfg: VideoDiTConfig
     dtype: Any
@@ -81,9 +85,15 @@ class Attention(nn.Module):
         hd = d // nh
         b, lq, _ = x.shape
         lk = context.shape[1]
-        q = Dense(d, axes=("embed", "heads"), dtype=dt, name="q_proj")(x).reshape(b, lq, nh, hd)
-        k = Dense(d, axes=(self.kv_axis, "heads"), dtype=dt, name="k_proj")(context).reshape(b, lk, nh, hd)
-        v = Dense(d, axes=(self.kv_axis, "heads"), dtype=dt, name="v_proj")(context).reshape(b, lk, nh, hd)
+        if self.has_variable("params", "qkv_proj"):
+            if context is not x:
+                raise ValueError("a fused qkv_proj only serves self-attention (its K/V input is the query input)")
+            qkv = Dense(3 * d, axes=("embed", "heads"), dtype=dt, name="qkv_proj")(x)
+            q, k, v = (y.reshape(b, lq, nh, hd) for y in jnp.split(qkv, 3, axis=-1))
+        else:
+            q = Dense(d, axes=("embed", "heads"), dtype=dt, name="q_proj")(x).reshape(b, lq, nh, hd)
+            k = Dense(d, axes=(self.kv_axis, "heads"), dtype=dt, name="k_proj")(context).reshape(b, lk, nh, hd)
+            v = Dense(d, axes=(self.kv_axis, "heads"), dtype=dt, name="v_proj")(context).reshape(b, lk, nh, hd)
         q = RMSNorm(cfg.qk_norm_eps, name="q_norm")(q)  # fp32, one (head_dim,) scale shared by all heads
         k = RMSNorm(cfg.qk_norm_eps, name="k_norm")(k)
         if angles is not None:
@@ -105,20 +115,34 @@ class MLP(nn.Module):
         return Dense(self.cfg.model_channels, axes=("mlp", "embed"), dtype=self.dtype, name="layer2")(h)
 
 
+MODULATION_NAMES = ("adaln_modulation_self_attn", "adaln_modulation_cross_attn", "adaln_modulation_mlp")
+
+
 class Block(nn.Module):
-    """One DiT block; scan body signature (carry, *broadcast) -> (carry, None)."""
+    """One DiT block; scan body signature (carry, *broadcast, mods) -> (carry, None).
+
+    ``mods`` (B|1, T, 9D): this block's precomputed (shift, scale, gate) x (self, cross, mlp) modulation
+    (see :class:`TimeConditioning`), or None to compute it from ``t_emb`` / ``adaln_lora``. With
+    ``modulation_only`` the block computes just that modulation and returns it as the scan output.
+    """
 
     cfg: VideoDiTConfig
     dtype: Any
     impl: str
+    modulation_only: bool = False
 
     @nn.compact
-    def __call__(self, x, t_emb, adaln_lora, text, angles):
+    def __call__(self, x, t_emb, adaln_lora, text, angles, mods=None):
         cfg, dt = self.cfg, self.dtype
         d, t = cfg.model_channels, t_emb.shape[1]
+        if self.modulation_only:
+            m = [AdaLNModulation(3, d, cfg.adaln_lora_dim, name=n)(t_emb) + adaln_lora for n in MODULATION_NAMES]
+            return x, jnp.concatenate(m, axis=-1)
+        parts = iter(jnp.split(mods, 3, axis=-1)) if mods is not None else None
 
         def mod(name):
-            m = AdaLNModulation(3, d, cfg.adaln_lora_dim, name=name)(t_emb) + adaln_lora
+            m = next(parts) if parts is not None else \
+                AdaLNModulation(3, d, cfg.adaln_lora_dim, name=name)(t_emb) + adaln_lora
             return jnp.split(m, 3, axis=-1)  # shift, scale, gate
 
         shift, scale, gate = mod("adaln_modulation_self_attn")
@@ -143,9 +167,12 @@ class BlockStack(nn.Module):
     impl: str
     remat: str
     length: int
+    modulation_only: bool = False
 
     @nn.compact
-    def __call__(self, x, t_emb, adaln_lora, text, angles):
+    def __call__(self, x, t_emb, adaln_lora, text, angles, mods=None):
+        """-> x after the blocks; with ``modulation_only``, the stacked modulations (length, B, T, 9D).
+        ``mods``: stacked precomputed modulations (length, B|1, T, 9D) or None."""
         block = Block
         if self.remat == "full":
             block = nn.remat(Block, prevent_cse=False, policy=jax.checkpoint_policies.nothing_saveable)
@@ -156,13 +183,22 @@ class BlockStack(nn.Module):
             block,
             variable_axes={"params": 0},
             split_rngs={"params": True},
-            in_axes=(nn.broadcast,) * 4,
+            in_axes=(nn.broadcast,) * 4 + (0,),
             length=self.length,
             unroll=max(1, min(self.cfg.scan_unroll, self.length)),
             metadata_params={nn.PARTITION_NAME: "layers"},
         )
-        x, _ = scanned(self.cfg, self.dtype, self.impl, name="layers")(x, t_emb, adaln_lora, text, angles)
-        return x
+        x, ys = scanned(self.cfg, self.dtype, self.impl, self.modulation_only, name="layers")(x, t_emb, adaln_lora, text, angles, mods)
+        return ys if self.modulation_only else x
+
+
+def _block_stack(cfg: VideoDiTConfig, dt, impl: str, remat: str, n_run: int, initializing: bool,
+                 modulation_only: bool = False) -> BlockStack:
+    """The ``blocks`` scan over the first ``n_run`` stacked block params (all of them at init)."""
+    if n_run == cfg.num_blocks or initializing:
+        return BlockStack(cfg, dt, impl, remat, cfg.num_blocks, modulation_only, name="blocks")
+    return nn.map_variables(BlockStack, "params", trans_in_fn=_take_first(n_run))(
+        cfg, dt, impl, remat, n_run, modulation_only, name="blocks")
 
 
 def _take_first(n: int):
@@ -194,6 +230,7 @@ class VideoDiT(nn.Module):
         text_emb: jax.Array,
         padding_mask: jax.Array | None = None,
         stop_after_block: int | None = None,
+        time_cond: dict | None = None,
     ) -> jax.Array:
         """Velocity prediction, or hooked block activations.
 
@@ -207,6 +244,10 @@ class VideoDiT(nn.Module):
           padding_mask: optional (B, H, W) padding mask at latent resolution (default zeros).
           stop_after_block: k -> return the (B, T*(H/p)*(W/p), model_channels) fp32 activations after block
             k (0-based) without computing blocks k+1..; None -> full forward.
+          time_cond: the output of :class:`TimeConditioning` for these ``timesteps`` (batch 1 or B), or
+            None. Everything that depends only on the timesteps is then read from it instead of being
+            computed (serving: the policy's timesteps are fixed, so it is computed once at load). The
+            caller guarantees it belongs to ``timesteps`` and covers the blocks run.
 
         Returns:
           velocity (B, T, H, W, latent_channels) fp32, or the block-k activations.
@@ -238,9 +279,13 @@ class VideoDiT(nn.Module):
         angles = cosmos_rope_angles(tp, hp, wp, hd, ratios)
 
         # 3. time: sinusoid -> (a) adaln_lora = Linear(SiLU(Linear(.))) shared by all blocks; (b) t_emb.
-        sin = timestep_sinusoid(timesteps.astype(jnp.float32), d)  # (B, T, D)
-        adaln_lora = TimestepEmbedder(d, name="t_embedder")(sin)  # (B, T, 3D)
-        t_emb = RMSNorm(LN_EPS, name="t_embedding_norm")(sin)  # (B, T, D)
+        if time_cond is None:
+            sin = timestep_sinusoid(timesteps.astype(jnp.float32), d)  # (B, T, D)
+            adaln_lora = TimestepEmbedder(d, name="t_embedder")(sin)  # (B, T, 3D)
+            t_emb = RMSNorm(LN_EPS, name="t_embedding_norm")(sin)  # (B, T, D)
+            mods = None
+        else:
+            t_emb, adaln_lora, mods = time_cond["t_emb"], time_cond["adaln_lora"], time_cond["block_mods"]
 
         # 4. text: optional 100352 -> 1024 projection + exact GELU.
         text = text_emb.astype(dt)
@@ -253,12 +298,10 @@ class VideoDiT(nn.Module):
         # 5. blocks (one scan; truncated at the hook when asked).
         impl = resolve_attention_impl(cfg.attention, dt, hd)
         n_run = cfg.num_blocks if stop_after_block is None else stop_after_block + 1
-        if n_run == cfg.num_blocks or self.is_initializing():
-            stack = BlockStack(cfg, dt, impl, self.remat, cfg.num_blocks, name="blocks")
-        else:
-            stack = nn.map_variables(BlockStack, "params", trans_in_fn=_take_first(n_run))(
-                cfg, dt, impl, self.remat, n_run, name="blocks")
-        x = stack(x, t_emb, adaln_lora, text, angles)
+        if mods is not None and mods.shape[0] < n_run:
+            raise ValueError(f"time_cond covers {mods.shape[0]} blocks, the pass runs {n_run}")
+        stack = _block_stack(cfg, dt, impl, self.remat, n_run, self.is_initializing())
+        x = stack(x, t_emb, adaln_lora, text, angles, None if mods is None else mods[:n_run])
         if stop_after_block is not None and not self.is_initializing():
             return x
 
@@ -268,10 +311,11 @@ class VideoDiT(nn.Module):
         x = x.transpose(0, 1, 6, 2, 4, 3, 5, 7).reshape(b, t, h, w, cfg.latent_channels)
         return x
 
-    def features(self, latents, cond_mask, timesteps, text_emb, padding_mask=None, block: int | None = None):
+    def features(self, latents, cond_mask, timesteps, text_emb, padding_mask=None, block: int | None = None,
+                 time_cond: dict | None = None):
         """Activations (B, L, model_channels) after ``block`` (default ``cfg.hook_block``); later blocks skipped."""
         k = self.cfg.hook_block if block is None else block
-        return self(latents, cond_mask, timesteps, text_emb, padding_mask, stop_after_block=k)
+        return self(latents, cond_mask, timesteps, text_emb, padding_mask, stop_after_block=k, time_cond=time_cond)
 
     def _check_inputs(self, latents, cond_mask, timesteps, text_emb, padding_mask, stop_after_block):
         cfg = self.cfg
@@ -322,3 +366,30 @@ class TimestepEmbedder(nn.Module):
     def __call__(self, sin: jax.Array) -> jax.Array:
         h = Dense(self.features, axes=("embed", "mlp"), name="linear_1")(sin)
         return Dense(3 * self.features, axes=("mlp", "adaln"), name="linear_2")(nn.silu(h))
+
+
+class TimeConditioning(nn.Module):
+    """Everything of a :class:`VideoDiT` pass that depends only on its ``timesteps``, from the same params.
+
+    Apply it with the VideoDiT's params (the submodule names match): ``timesteps`` (B, T) ->
+    ``{"t_emb": (B, T, D), "adaln_lora": (B, T, 3D), "block_mods": (n_blocks, B, T, 9D)}`` for the first
+    ``n_blocks`` blocks (default all). Passing the result as ``VideoDiT(time_cond=...)`` gives the same
+    numbers as computing it inside the pass; a policy whose timesteps are fixed computes it once.
+    """
+
+    cfg: VideoDiTConfig
+    n_blocks: int | None = None
+
+    @nn.compact
+    def __call__(self, timesteps: jax.Array) -> dict:
+        cfg = self.cfg
+        d = cfg.model_channels
+        n = cfg.num_blocks if self.n_blocks is None else self.n_blocks
+        if not 1 <= n <= cfg.num_blocks:
+            raise ValueError(f"TimeConditioning n_blocks must be in [1, {cfg.num_blocks}], got {n}")
+        sin = timestep_sinusoid(timesteps.astype(jnp.float32), d)
+        adaln_lora = TimestepEmbedder(d, name="t_embedder")(sin)
+        t_emb = RMSNorm(LN_EPS, name="t_embedding_norm")(sin)
+        stack = _block_stack(cfg, jnp.float32, "xla", "none", n, self.is_initializing(), modulation_only=True)
+        mods = stack(jnp.zeros((), jnp.float32), t_emb, adaln_lora, None, None)
+        return {"t_emb": t_emb, "adaln_lora": adaln_lora, "block_mods": mods}

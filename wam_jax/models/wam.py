@@ -92,11 +92,13 @@ class MotionWAM(nn.Module):
         """Prompt-table rows -> (B, N, text_embed_dim) embeddings for the Video DiT's cross-attention."""
         return self.text(prompt_rows)
 
-    def video_features(self, cond: Array, text_emb: Array, rng: Array) -> Array:
+    def video_features(self, cond: Array, text_emb: Array, rng: Array, time_cond: dict | None = None) -> Array:
         """Hooked feature pass: cond latents (B, nc, h, w, 16) -> (B, L, model_channels) block activations.
 
         Future latents start as pure N(0, I) noise at net time ``feature_sigma``; with
         ``future_flow_steps = N > 1`` they are first denoised N - 1 Euler steps by full passes.
+        ``time_cond``: the hooked pass's :class:`~wam_jax.models.video_dit.TimeConditioning` (see
+        :func:`serving_time_conditioning`; one-pass regime only), or None.
         """
         w = self.cfg.wam
         b, nc, h, wd, ch = cond.shape
@@ -108,17 +110,20 @@ class MotionWAM(nn.Module):
         n = w.future_flow_steps
         if n < 1:
             raise ValueError(f"wam.future_flow_steps must be >= 1, got {n}")
-        times = [w.feature_sigma * (1.0 - i / n) for i in range(n)]
+        if time_cond is not None and n != 1:
+            raise ValueError(f"a precomputed time_cond covers the one-pass regime only (wam.future_flow_steps = {n})")
+        times = feature_pass_times(self.cfg)
         for i in range(n - 1):
             lat, mask, tt = self._frame_inputs(cond, x, jnp.full((b,), times[i]))
             v = self.video(lat, mask, tt, text_emb)
             x = x - (times[i] - times[i + 1]) * v[:, nc:]
         lat, mask, tt = self._frame_inputs(cond, x, jnp.full((b,), times[-1]))
-        return self.video.features(lat, mask, tt, text_emb)
+        return self.video.features(lat, mask, tt, text_emb, time_cond=time_cond)
 
     # ---------------------------------------------------------------------------------- inference
     def sample_actions(self, frames_t0: Array, state: Array, prompt_rows: Array, embodiment_id: Array,
-                       rng: Array, action_mask: Array | None = None, round_tokens: bool = False) -> Array:
+                       rng: Array, action_mask: Array | None = None, round_tokens: bool = False,
+                       time_cond: dict | None = None) -> Array:
         """One action chunk per sample.
 
         Args:
@@ -132,6 +137,8 @@ class MotionWAM(nn.Module):
           round_tokens: snap the 64 motion-token values to the FSQ grid (only meaningful when the
             action normalisation is the identity on the token dims; the policy rounds after
             un-normalising instead).
+          time_cond: :func:`serving_time_conditioning` of these params (the same numbers, with every
+            input that depends only on the fixed flow times computed once), or None.
 
         Returns:
           (B, H, action_dim) f32 normalised action chunk.
@@ -144,9 +151,10 @@ class MotionWAM(nn.Module):
                              f"(got {c.wam.num_cond_latent_frames})")
         k_feat, k_act = jax.random.split(rng)
         cond = self.encode_frames(frames_t0[:, None])  # (B, 1, h, w, 16)
-        feats = self.video_features(cond, self.text_embeddings(prompt_rows), k_feat)
+        tc = time_cond or {}
+        feats = self.video_features(cond, self.text_embeddings(prompt_rows), k_feat, tc.get("video"))
         ctx = self.motion.context(state, feats, embodiment_id)
-        actions = self.motion.sample(ctx, k_act, action_mask)
+        actions = self.motion.sample(ctx, k_act, action_mask, tc.get("motion"))
         if round_tokens:
             from wam_jax.motion_tokens import TOKEN_SLICE, quantize
 
@@ -285,6 +293,41 @@ def dummy_batch(cfg: ModelConfig, batch_size: int = 1, stage: int = 2, seed: int
 
 
 # ----------------------------------------------------------------------------- inference helpers
+def feature_pass_times(cfg: ModelConfig) -> list[float]:
+    """Net times of the future latents in each Video-DiT pass of :meth:`MotionWAM.video_features`
+    (``feature_sigma`` stepped down over ``wam.future_flow_steps`` passes; the last one is hooked)."""
+    w = cfg.wam
+    n = w.future_flow_steps
+    return [w.feature_sigma * (1.0 - i / n) for i in range(n)]
+
+
+def serving_time_conditioning(cfg: ModelConfig, params: dict) -> dict:
+    """Every input of :meth:`MotionWAM.sample_actions` that depends only on its fixed flow times, computed once.
+
+    The hooked Video-DiT pass always runs at the same per-frame net times (``cond_frame_time`` on the
+    conditioning frame, ``feature_sigma`` on the future ones) and the motion sampler at the same Euler
+    times, so the timestep embeddings and every block's AdaLN modulation are constants of the params:
+    ``{"video": TimeConditioning (blocks 0..hook_block), "motion": MotionDiT.sampler_time_conditioning}``,
+    batch 1 (broadcast over any batch). Pass it as ``sample_actions(time_cond=...)``: the same numbers
+    (tested), without the per-chunk small fp32 matmuls of the timestep MLPs and AdaLN modulations
+    (18 blocks x 3 in the video pass, 4 steps x 17 in the motion head). One-pass regime only.
+    """
+    from wam_jax.models.video_dit import TimeConditioning
+
+    w = cfg.wam
+    if w.future_flow_steps != 1:
+        raise ValueError("serving_time_conditioning covers the one-pass regime (wam.future_flow_steps = 1), got "
+                         f"{w.future_flow_steps}")
+    params = nn.unbox(params)
+    t_lat = num_latent_frames(w.num_frames)
+    nc = w.num_cond_latent_frames
+    times = jnp.asarray([[w.cond_frame_time] * nc + [feature_pass_times(cfg)[-1]] * (t_lat - nc)], jnp.float32)
+    video = TimeConditioning(cfg.video, cfg.video.hook_block + 1).apply({"params": params["video"]}, times)
+    motion = MotionDiT(cfg.motion, jnp.dtype(cfg.compute_dtype)).apply(
+        {"params": params["motion"]}, method=MotionDiT.sampler_time_conditioning)
+    return {"video": video, "motion": motion}
+
+
 def inference_params(params: dict, dtype: Any = jnp.bfloat16) -> dict:
     """Cast every >= 2-d floating param (kernels, tables) to ``dtype`` once, for serving.
 
@@ -314,6 +357,40 @@ def truncate_video_blocks(cfg: ModelConfig, params: dict) -> dict:
     video = dict(params["video"])
     video["blocks"] = jax.tree.map(lambda x: x[:n], video["blocks"])
     return {**params, "video": video}
+
+
+def fuse_qkv(params: dict) -> dict:
+    """Serving layout: every self-attention's q/k/v projections concatenated into one kernel.
+
+    Video-DiT blocks (stacked ``blocks/layers/self_attn``): ``q_proj, k_proj, v_proj`` (L, D, D) ->
+    ``qkv_proj`` (L, D, 3D); Motion-DiT self-attention blocks (odd ``blocks_i/attn``): ``to_q, to_k,
+    to_v`` -> ``to_qkv`` (kernel (D, 3D), bias (3D,)). The modules detect the fused kernel: one matmul
+    instead of three per self-attention, the same numbers. Cross-attention is left as is.
+    """
+    params = nn.unbox(params)
+
+    def cat(parts: list[dict]) -> dict:
+        return {k: jnp.concatenate([p[k] for p in parts], axis=-1) for k in parts[0]}
+
+    out = dict(params)
+    video = dict(params["video"])
+    blocks = dict(video["blocks"])
+    layers = dict(blocks["layers"])
+    sa = dict(layers["self_attn"])
+    if "qkv_proj" not in sa:
+        sa["qkv_proj"] = cat([sa.pop("q_proj"), sa.pop("k_proj"), sa.pop("v_proj")])
+    layers["self_attn"], blocks["layers"], video["blocks"] = sa, layers, blocks
+    out["video"] = video
+    motion = dict(params["motion"])
+    for name, blk in motion.items():
+        attn = blk.get("attn") if isinstance(blk, dict) else None
+        if attn is None or "to_qkv" in attn or int(name.rsplit("_", 1)[-1]) % 2 == 0:
+            continue  # not a block, already fused, or a cross-attention block (even index)
+        attn = dict(attn)
+        attn["to_qkv"] = cat([attn.pop("to_q"), attn.pop("to_k"), attn.pop("to_v")])
+        motion[name] = {**blk, "attn": attn}
+    out["motion"] = motion
+    return out
 
 
 def unrolled_video_config(cfg: ModelConfig) -> ModelConfig:
