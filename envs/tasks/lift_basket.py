@@ -31,6 +31,7 @@ GRIP_LEN = 0.05
 GRIP_HALF_W = 0.02
 GRIP_HALF_H = 0.025
 GRIP_Y = 0.08
+RAIL_X = -0.01  # the shelf's back rail's front face, relative to the table centre
 GRIP_Z = 2 * BASKET_IN[2] - GRIP_HALF_H  # grip centre height above the basket's floor (flush with the rim)
 
 
@@ -51,6 +52,10 @@ class LiftBasket(Task):
         # stays on the shelf until its far wall has cleared the top, and can be lifted straight away (pulled
         # off a recessed edge it dropped, pivoted in the jaws and slipped out of one hand)
         props.box(t, "table_shelf", (TABLE_HALF[0], TABLE_HALF[1] - 0.03, 0.01), (0, 0, SHELF_H - 0.01),
+                  props.WOOD)
+        # a back rail on the shelf, 1-3 cm behind the basket's far wall: the reaching hands pushed the basket
+        # up to 20 cm deeper under the top, out of reach (5 of the 7 failures of a traced batch of 20)
+        props.box(t, "table_shelf_rail", (0.005, TABLE_HALF[1] - 0.03, 0.015), (RAIL_X + 0.005, 0, SHELF_H + 0.015),
                   props.WOOD)
         b = spec.worldbody.add_body(name="basket", pos=[0.52, -0.03, SHELF_H + 0.002])
         b.add_freejoint(name="basket_free")
