@@ -20,7 +20,8 @@ in the compute dtype (no checkpoint, no host copy of 2B weights). Measured, each
   * ``chunk_time_cond``: + the flow-time constants (timestep embeddings and every block's AdaLN
     modulation) computed once (:func:`wam_jax.models.wam.serving_time_conditioning`);
   * ``chunk_policy`` / ``motion_4steps_time_cond``: + one fused q/k/v kernel per self-attention
-    (:func:`wam_jax.models.wam.fuse_qkv`): what ``Policy.create`` compiles;
+    (:func:`wam_jax.models.wam.fuse_qkv`) and the prompt's cross-attention K/V cached per block
+    (:func:`wam_jax.models.wam.serving_text_kv`): what ``Policy.create`` compiles;
   * ``--run.profile-dir DIR``: a device trace of the fastest chunk variant, its busiest ops in the JSON;
   * the PyTorch reference in the same process: diffusers ``AutoencoderKLWan`` (one frame) +
     ``CosmosTransformer3DModel`` built with hook_block + 1 blocks (output = block-k activations) + a
@@ -107,6 +108,7 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
         dummy_prompt_rows,
         fuse_qkv,
         random_init,
+        serving_text_kv,
         serving_time_conditioning,
         truncate_video_blocks,
         unrolled_video_config,
@@ -204,11 +206,13 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
                                                            method=MotionWAM.sample_actions))
         chunk_t = first_call("chunk_time_cond", f_chunk_t, s_params, tc, frame, state, ctx, eid, key)
         res["time_cond_max_abs_diff"] = max_diff(chunk_t, chunk_u)
-        # + one fused q/k/v kernel per self-attention (wam.fuse_qkv): what Policy.create compiles
+        # + one fused q/k/v kernel per self-attention (wam.fuse_qkv) + the prompt's cross-attention K/V
+        # cached (wam.serving_text_kv): what Policy.create compiles
         f_params = fuse_qkv(s_params)
-        f_chunk_f = jax.jit(lambda p, t, *a: u_model.apply({"params": p}, *a, time_cond=t,
-                                                           method=MotionWAM.sample_actions))
-        chunk_f = first_call("chunk_policy", f_chunk_f, f_params, tc, frame, state, ctx, eid, key)
+        text_kv = serving_text_kv(c_cfg, s_params, ctx)
+        f_chunk_f = jax.jit(lambda p, t, kv, *a: u_model.apply({"params": p}, *a, time_cond=t, text_kv=kv,
+                                                               method=MotionWAM.sample_actions))
+        chunk_f = first_call("chunk_policy", f_chunk_f, f_params, tc, text_kv, frame, state, ctx, eid, key)
         res["policy_layout_max_abs_diff"] = max_diff(chunk_f, chunk_u)
         f_motion_t = jax.jit(lambda p, t, *a: u_model.apply(
             {"params": p}, *a, method=lambda mod, f, s, e, k: mod.motion.sample(mod.motion.context(s, f, e), k,

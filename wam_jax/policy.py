@@ -72,9 +72,13 @@ def _sample(model_cfg, params: dict, obs_batch: dict, rng: jax.Array) -> jax.Arr
 
     eid = jnp.asarray(obs_batch["embodiment_id"], jnp.int32)
     rows = jnp.take(params["prompts"], jnp.asarray(obs_batch["prompt_id"], jnp.int32), axis=0)
+    text_kv = params.get("text_kv")
+    if text_kv is not None:  # (blocks, P, N, heads, hd) -> this batch's prompts (blocks, B, N, heads, hd)
+        text_kv = tuple(jnp.take(a, jnp.asarray(obs_batch["prompt_id"], jnp.int32), axis=1) for a in text_kv)
     x = MotionWAM(model_cfg).apply({"params": params["model"]}, obs_batch["image"],
                                    jnp.asarray(obs_batch["state"], jnp.float32), rows, eid, rng,
-                                   time_cond=params.get("time_cond"), method=MotionWAM.sample_actions)
+                                   time_cond=params.get("time_cond"), text_kv=text_kv,
+                                   method=MotionWAM.sample_actions)
     scale = jnp.take(params["action_scale"], eid, axis=0)[:, None, :]
     offset = jnp.take(params["action_offset"], eid, axis=0)[:, None, :]
     return x.astype(jnp.float32) * scale + offset
@@ -162,7 +166,8 @@ class Policy:
     def create(cls, cfg: Config, model_params: dict, prompts: Sequence[str], prompt_rows, *,
                action_scale=None, action_offset=None, cache_text: bool = True,
                weights_dtype: str | None = "compute", unroll_blocks: bool = True,
-               precompute_time_cond: bool = True, fuse_projections: bool = True, **kw) -> Policy:
+               precompute_time_cond: bool = True, fuse_projections: bool = True,
+               text_kv_max_bytes: int = 2 << 30, **kw) -> Policy:
         """From model params in memory (training layout, top-level ``video/vae/text/motion``).
 
         Args:
@@ -181,6 +186,10 @@ class Policy:
             the same numbers. One-pass regime (``wam.future_flow_steps == 1``) only; ignored otherwise.
           fuse_projections: concatenate each self-attention's q/k/v kernels into one (``wam.fuse_qkv``):
             one matmul instead of three, the same numbers.
+          text_kv_max_bytes: with ``cache_text`` in the one-pass regime, also cache every prompt's
+            cross-attention K/V in each hooked block (``wam.serving_text_kv``; same numbers, 75.5 MB per
+            prompt at cosmos2b) when the whole table fits in this many bytes; 0 turns it off. A larger
+            table is not cached (a warning says so): only the speed differs.
         """
         from flax import linen as nn
 
@@ -204,9 +213,23 @@ class Policy:
             tree = wam.inference_params(tree, jnp.dtype(cfg.model.compute_dtype))
         elif weights_dtype is not None:
             raise ValueError(f"weights_dtype must be 'compute' or None, got {weights_dtype!r}")
+        text_kv = None
+        if cache_text and text_kv_max_bytes > 0 and model_cfg.wam.future_flow_steps == 1:
+            v = model_cfg.video
+            n_bytes = (2 * (v.hook_block + 1) * int(np.prod(np.shape(prompt_rows)[:2])) * v.model_channels
+                       * jnp.dtype(cfg.model.compute_dtype).itemsize)
+            if n_bytes <= text_kv_max_bytes:
+                text_kv = wam.serving_text_kv(model_cfg, tree, jnp.asarray(prompt_rows))
+            else:
+                import warnings
+
+                warnings.warn(f"Policy.create: the cross-attention K/V of {len(prompts)} prompts would take "
+                              f"{n_bytes / 2**30:.1f} GiB > text_kv_max_bytes; projecting them per chunk instead",
+                              stacklevel=2)
         params = {
             "model": tree,
             "prompts": prompt_rows,
+            **({"text_kv": text_kv} if text_kv is not None else {}),
             **({"time_cond": wam.serving_time_conditioning(model_cfg, tree)}
                if precompute_time_cond and model_cfg.wam.future_flow_steps == 1 else {}),
             "action_scale": np.ones(shape, np.float32) if action_scale is None else np.asarray(action_scale, np.float32),

@@ -71,6 +71,8 @@ class Attention(nn.Module):
 
     Self-attention params may hold one fused ``qkv_proj`` kernel (D, 3D) instead of q/k/v_proj (the
     serving layout of :func:`wam_jax.models.wam.fuse_qkv`): one matmul instead of three, same numbers.
+    ``kv``: precomputed (k, v) (B|1, S, heads, hd) in the compute dtype (k after its RMSNorm), as
+    :meth:`project_kv` returns them (the serving cache of a prompt's cross-attention K/V).
     """
 
     cfg: VideoDiTConfig
@@ -78,13 +80,31 @@ class Attention(nn.Module):
     impl: str
     kv_axis: str  # logical axis of the K/V input ("embed" for self-attn, "cross_embed" for cross-attn)
 
+    def _kv(self, context: jax.Array) -> tuple[jax.Array, jax.Array]:
+        cfg = self.cfg
+        d, nh = cfg.model_channels, cfg.num_heads
+        b, lk, _ = context.shape
+        k = Dense(d, axes=(self.kv_axis, "heads"), dtype=self.dtype, name="k_proj")(context).reshape(b, lk, nh, d // nh)
+        v = Dense(d, axes=(self.kv_axis, "heads"), dtype=self.dtype, name="v_proj")(context).reshape(b, lk, nh, d // nh)
+        return k, v
+
     @nn.compact
-    def __call__(self, x: jax.Array, context: jax.Array, angles: jax.Array | None) -> jax.Array:
+    def __call__(self, x: jax.Array | None, context: jax.Array | None, angles: jax.Array | None,
+                 kv: tuple[jax.Array, jax.Array] | None = None, kv_only: bool = False):
+        """-> (B, Lq, D) output; with ``kv_only``, just the (k, v) of ``context`` (see the class docstring)."""
         cfg, dt = self.cfg, self.dtype
         d, nh = cfg.model_channels, cfg.num_heads
         hd = d // nh
+        if kv_only:
+            k, v = self._kv(context)
+            return RMSNorm(cfg.qk_norm_eps, name="k_norm")(k).astype(dt), v.astype(dt)
         b, lq, _ = x.shape
-        lk = context.shape[1]
+        if kv is not None:
+            q = Dense(d, axes=("embed", "heads"), dtype=dt, name="q_proj")(x).reshape(b, lq, nh, hd)
+            q = RMSNorm(cfg.qk_norm_eps, name="q_norm")(q)
+            k, v = kv
+            o = attention(q.astype(dt), k.astype(dt), v.astype(dt), self.impl).reshape(b, lq, d)
+            return Dense(d, axes=("heads", "embed"), dtype=dt, name="output_proj")(o)
         if self.has_variable("params", "qkv_proj"):
             if context is not x:
                 raise ValueError("a fused qkv_proj only serves self-attention (its K/V input is the query input)")
@@ -92,8 +112,7 @@ class Attention(nn.Module):
             q, k, v = (y.reshape(b, lq, nh, hd) for y in jnp.split(qkv, 3, axis=-1))
         else:
             q = Dense(d, axes=("embed", "heads"), dtype=dt, name="q_proj")(x).reshape(b, lq, nh, hd)
-            k = Dense(d, axes=(self.kv_axis, "heads"), dtype=dt, name="k_proj")(context).reshape(b, lk, nh, hd)
-            v = Dense(d, axes=(self.kv_axis, "heads"), dtype=dt, name="v_proj")(context).reshape(b, lk, nh, hd)
+            k, v = self._kv(context)
         q = RMSNorm(cfg.qk_norm_eps, name="q_norm")(q)  # fp32, one (head_dim,) scale shared by all heads
         k = RMSNorm(cfg.qk_norm_eps, name="k_norm")(k)
         if angles is not None:
@@ -118,24 +137,31 @@ class MLP(nn.Module):
 MODULATION_NAMES = ("adaln_modulation_self_attn", "adaln_modulation_cross_attn", "adaln_modulation_mlp")
 
 
+PRECOMPUTE_MODES = ("", "modulation", "text_kv")
+
+
 class Block(nn.Module):
-    """One DiT block; scan body signature (carry, *broadcast, mods) -> (carry, None).
+    """One DiT block; scan body signature (carry, *broadcast, mods, text_kv) -> (carry, output).
 
     ``mods`` (B|1, T, 9D): this block's precomputed (shift, scale, gate) x (self, cross, mlp) modulation
-    (see :class:`TimeConditioning`), or None to compute it from ``t_emb`` / ``adaln_lora``. With
-    ``modulation_only`` the block computes just that modulation and returns it as the scan output.
+    (see :class:`TimeConditioning`), or None to compute it from ``t_emb`` / ``adaln_lora``. ``text_kv``:
+    this block's precomputed cross-attention (k, v) of the text (see :class:`TextKV`), or None to project
+    ``text``. ``precompute`` = "modulation" / "text_kv": compute only that and return it as the scan
+    output (the carry passes through).
     """
 
     cfg: VideoDiTConfig
     dtype: Any
     impl: str
-    modulation_only: bool = False
+    precompute: str = ""
 
     @nn.compact
-    def __call__(self, x, t_emb, adaln_lora, text, angles, mods=None):
+    def __call__(self, x, t_emb, adaln_lora, text, angles, mods=None, text_kv=None):
         cfg, dt = self.cfg, self.dtype
+        if self.precompute == "text_kv":
+            return x, Attention(cfg, dt, self.impl, "cross_embed", name="cross_attn")(None, text, None, kv_only=True)
         d, t = cfg.model_channels, t_emb.shape[1]
-        if self.modulation_only:
+        if self.precompute == "modulation":
             m = [AdaLNModulation(3, d, cfg.adaln_lora_dim, name=n)(t_emb) + adaln_lora for n in MODULATION_NAMES]
             return x, jnp.concatenate(m, axis=-1)
         parts = iter(jnp.split(mods, 3, axis=-1)) if mods is not None else None
@@ -151,7 +177,7 @@ class Block(nn.Module):
 
         shift, scale, gate = mod("adaln_modulation_cross_attn")
         h = _modulate(x, shift, scale, t).astype(dt)
-        x = x + _gated(gate, Attention(cfg, dt, self.impl, "cross_embed", name="cross_attn")(h, text, None), t)
+        x = x + _gated(gate, Attention(cfg, dt, self.impl, "cross_embed", name="cross_attn")(h, text, None, text_kv), t)
 
         shift, scale, gate = mod("adaln_modulation_mlp")
         h = _modulate(x, shift, scale, t).astype(dt)
@@ -167,12 +193,15 @@ class BlockStack(nn.Module):
     impl: str
     remat: str
     length: int
-    modulation_only: bool = False
+    precompute: str = ""
 
     @nn.compact
-    def __call__(self, x, t_emb, adaln_lora, text, angles, mods=None):
-        """-> x after the blocks; with ``modulation_only``, the stacked modulations (length, B, T, 9D).
-        ``mods``: stacked precomputed modulations (length, B|1, T, 9D) or None."""
+    def __call__(self, x, t_emb, adaln_lora, text, angles, mods=None, text_kv=None):
+        """-> x after the blocks; with ``precompute``, the blocks' stacked outputs of that mode (see
+        :class:`Block`). ``mods`` / ``text_kv``: stacked per-block precomputed inputs (leading axis
+        ``length``) or None."""
+        if self.precompute not in PRECOMPUTE_MODES:
+            raise ValueError(f"BlockStack precompute must be one of {PRECOMPUTE_MODES}, got {self.precompute!r}")
         block = Block
         if self.remat == "full":
             block = nn.remat(Block, prevent_cse=False, policy=jax.checkpoint_policies.nothing_saveable)
@@ -183,22 +212,23 @@ class BlockStack(nn.Module):
             block,
             variable_axes={"params": 0},
             split_rngs={"params": True},
-            in_axes=(nn.broadcast,) * 4 + (0,),
+            in_axes=(nn.broadcast,) * 4 + (0, 0),
             length=self.length,
             unroll=max(1, min(self.cfg.scan_unroll, self.length)),
             metadata_params={nn.PARTITION_NAME: "layers"},
         )
-        x, ys = scanned(self.cfg, self.dtype, self.impl, self.modulation_only, name="layers")(x, t_emb, adaln_lora, text, angles, mods)
-        return ys if self.modulation_only else x
+        x, ys = scanned(self.cfg, self.dtype, self.impl, self.precompute, name="layers")(
+            x, t_emb, adaln_lora, text, angles, mods, text_kv)
+        return ys if self.precompute else x
 
 
 def _block_stack(cfg: VideoDiTConfig, dt, impl: str, remat: str, n_run: int, initializing: bool,
-                 modulation_only: bool = False) -> BlockStack:
+                 precompute: str = "") -> BlockStack:
     """The ``blocks`` scan over the first ``n_run`` stacked block params (all of them at init)."""
     if n_run == cfg.num_blocks or initializing:
-        return BlockStack(cfg, dt, impl, remat, cfg.num_blocks, modulation_only, name="blocks")
+        return BlockStack(cfg, dt, impl, remat, cfg.num_blocks, precompute, name="blocks")
     return nn.map_variables(BlockStack, "params", trans_in_fn=_take_first(n_run))(
-        cfg, dt, impl, remat, n_run, modulation_only, name="blocks")
+        cfg, dt, impl, remat, n_run, precompute, name="blocks")
 
 
 def _take_first(n: int):
@@ -231,6 +261,7 @@ class VideoDiT(nn.Module):
         padding_mask: jax.Array | None = None,
         stop_after_block: int | None = None,
         time_cond: dict | None = None,
+        text_kv: tuple[jax.Array, jax.Array] | None = None,
     ) -> jax.Array:
         """Velocity prediction, or hooked block activations.
 
@@ -248,6 +279,8 @@ class VideoDiT(nn.Module):
             None. Everything that depends only on the timesteps is then read from it instead of being
             computed (serving: the policy's timesteps are fixed, so it is computed once at load). The
             caller guarantees it belongs to ``timesteps`` and covers the blocks run.
+          text_kv: :class:`TextKV` of ``text_emb`` (each (n_blocks, B|1, N, heads, hd)), or None: the
+            cross-attention then reads the precomputed K/V (serving: once per prompt, not per chunk).
 
         Returns:
           velocity (B, T, H, W, latent_channels) fp32, or the block-k activations.
@@ -301,7 +334,10 @@ class VideoDiT(nn.Module):
         if mods is not None and mods.shape[0] < n_run:
             raise ValueError(f"time_cond covers {mods.shape[0]} blocks, the pass runs {n_run}")
         stack = _block_stack(cfg, dt, impl, self.remat, n_run, self.is_initializing())
-        x = stack(x, t_emb, adaln_lora, text, angles, None if mods is None else mods[:n_run])
+        if text_kv is not None and text_kv[0].shape[0] < n_run:
+            raise ValueError(f"text_kv covers {text_kv[0].shape[0]} blocks, the pass runs {n_run}")
+        x = stack(x, t_emb, adaln_lora, text, angles, None if mods is None else mods[:n_run],
+                  None if text_kv is None else tuple(a[:n_run] for a in text_kv))
         if stop_after_block is not None and not self.is_initializing():
             return x
 
@@ -312,10 +348,11 @@ class VideoDiT(nn.Module):
         return x
 
     def features(self, latents, cond_mask, timesteps, text_emb, padding_mask=None, block: int | None = None,
-                 time_cond: dict | None = None):
+                 time_cond: dict | None = None, text_kv=None):
         """Activations (B, L, model_channels) after ``block`` (default ``cfg.hook_block``); later blocks skipped."""
         k = self.cfg.hook_block if block is None else block
-        return self(latents, cond_mask, timesteps, text_emb, padding_mask, stop_after_block=k, time_cond=time_cond)
+        return self(latents, cond_mask, timesteps, text_emb, padding_mask, stop_after_block=k, time_cond=time_cond,
+                    text_kv=text_kv)
 
     def _check_inputs(self, latents, cond_mask, timesteps, text_emb, padding_mask, stop_after_block):
         cfg = self.cfg
@@ -390,6 +427,26 @@ class TimeConditioning(nn.Module):
         sin = timestep_sinusoid(timesteps.astype(jnp.float32), d)
         adaln_lora = TimestepEmbedder(d, name="t_embedder")(sin)
         t_emb = RMSNorm(LN_EPS, name="t_embedding_norm")(sin)
-        stack = _block_stack(cfg, jnp.float32, "xla", "none", n, self.is_initializing(), modulation_only=True)
+        stack = _block_stack(cfg, jnp.float32, "xla", "none", n, self.is_initializing(), precompute="modulation")
         mods = stack(jnp.zeros((), jnp.float32), t_emb, adaln_lora, None, None)
         return {"t_emb": t_emb, "adaln_lora": adaln_lora, "block_mods": mods}
+
+
+class TextKV(nn.Module):
+    """The cross-attention K/V of a text context in each of the first ``n_blocks`` blocks (from the
+    VideoDiT's params): ``text`` (B, N, crossattn_dim) (the pass's ``text`` after the optional
+    projection) -> (k, v), each (n_blocks, B, N, heads, head_dim) in ``dtype`` (k after its RMSNorm).
+    Passing them as ``VideoDiT(text_kv=...)`` gives the same numbers as projecting inside the pass."""
+
+    cfg: VideoDiTConfig
+    dtype: Any
+    n_blocks: int | None = None
+
+    @nn.compact
+    def __call__(self, text: jax.Array) -> tuple[jax.Array, jax.Array]:
+        cfg = self.cfg
+        n = cfg.num_blocks if self.n_blocks is None else self.n_blocks
+        if not 1 <= n <= cfg.num_blocks:
+            raise ValueError(f"TextKV n_blocks must be in [1, {cfg.num_blocks}], got {n}")
+        stack = _block_stack(cfg, self.dtype, "xla", "none", n, self.is_initializing(), precompute="text_kv")
+        return stack(jnp.zeros((), jnp.float32), None, None, text.astype(self.dtype), None)

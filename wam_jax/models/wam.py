@@ -92,13 +92,15 @@ class MotionWAM(nn.Module):
         """Prompt-table rows -> (B, N, text_embed_dim) embeddings for the Video DiT's cross-attention."""
         return self.text(prompt_rows)
 
-    def video_features(self, cond: Array, text_emb: Array, rng: Array, time_cond: dict | None = None) -> Array:
+    def video_features(self, cond: Array, text_emb: Array, rng: Array, time_cond: dict | None = None,
+                       text_kv: tuple[Array, Array] | None = None) -> Array:
         """Hooked feature pass: cond latents (B, nc, h, w, 16) -> (B, L, model_channels) block activations.
 
         Future latents start as pure N(0, I) noise at net time ``feature_sigma``; with
         ``future_flow_steps = N > 1`` they are first denoised N - 1 Euler steps by full passes.
         ``time_cond``: the hooked pass's :class:`~wam_jax.models.video_dit.TimeConditioning` (see
-        :func:`serving_time_conditioning`; one-pass regime only), or None.
+        :func:`serving_time_conditioning`; one-pass regime only), or None. ``text_kv``: the hooked
+        pass's cross-attention K/V of ``text_emb`` (:func:`serving_text_kv`; one-pass regime only), or None.
         """
         w = self.cfg.wam
         b, nc, h, wd, ch = cond.shape
@@ -110,20 +112,21 @@ class MotionWAM(nn.Module):
         n = w.future_flow_steps
         if n < 1:
             raise ValueError(f"wam.future_flow_steps must be >= 1, got {n}")
-        if time_cond is not None and n != 1:
-            raise ValueError(f"a precomputed time_cond covers the one-pass regime only (wam.future_flow_steps = {n})")
+        if (time_cond is not None or text_kv is not None) and n != 1:
+            raise ValueError("a precomputed time_cond / text_kv covers the one-pass regime only "
+                             f"(wam.future_flow_steps = {n})")
         times = feature_pass_times(self.cfg)
         for i in range(n - 1):
             lat, mask, tt = self._frame_inputs(cond, x, jnp.full((b,), times[i]))
             v = self.video(lat, mask, tt, text_emb)
             x = x - (times[i] - times[i + 1]) * v[:, nc:]
         lat, mask, tt = self._frame_inputs(cond, x, jnp.full((b,), times[-1]))
-        return self.video.features(lat, mask, tt, text_emb, time_cond=time_cond)
+        return self.video.features(lat, mask, tt, text_emb, time_cond=time_cond, text_kv=text_kv)
 
     # ---------------------------------------------------------------------------------- inference
     def sample_actions(self, frames_t0: Array, state: Array, prompt_rows: Array, embodiment_id: Array,
                        rng: Array, action_mask: Array | None = None, round_tokens: bool = False,
-                       time_cond: dict | None = None) -> Array:
+                       time_cond: dict | None = None, text_kv: tuple[Array, Array] | None = None) -> Array:
         """One action chunk per sample.
 
         Args:
@@ -139,6 +142,8 @@ class MotionWAM(nn.Module):
             un-normalising instead).
           time_cond: :func:`serving_time_conditioning` of these params (the same numbers, with every
             input that depends only on the fixed flow times computed once), or None.
+          text_kv: the prompts' cross-attention K/V (:func:`serving_text_kv`, gathered to (n_blocks, B,
+            N, heads, hd) each), or None (projected from ``prompt_rows`` in the pass).
 
         Returns:
           (B, H, action_dim) f32 normalised action chunk.
@@ -152,7 +157,7 @@ class MotionWAM(nn.Module):
         k_feat, k_act = jax.random.split(rng)
         cond = self.encode_frames(frames_t0[:, None])  # (B, 1, h, w, 16)
         tc = time_cond or {}
-        feats = self.video_features(cond, self.text_embeddings(prompt_rows), k_feat, tc.get("video"))
+        feats = self.video_features(cond, self.text_embeddings(prompt_rows), k_feat, tc.get("video"), text_kv)
         ctx = self.motion.context(state, feats, embodiment_id)
         actions = self.motion.sample(ctx, k_act, action_mask, tc.get("motion"))
         if round_tokens:
@@ -391,6 +396,23 @@ def fuse_qkv(params: dict) -> dict:
         motion[name] = {**blk, "attn": attn}
     out["motion"] = motion
     return out
+
+
+def serving_text_kv(cfg: ModelConfig, params: dict, contexts: Array) -> tuple[Array, Array]:
+    """Every hooked-pass block's cross-attention K/V of cached text contexts, computed once per prompt.
+
+    ``contexts`` (P, N, crossattn_dim): the prompt rows of a :func:`cached_text_config` model (what
+    :func:`cache_text` returns). -> (k, v), each (hook_block + 1, P, N, heads, head_dim) in the compute
+    dtype; gather a batch's prompts on axis 1 and pass them as ``sample_actions(text_kv=...)``: the same
+    numbers without two text projections + an RMSNorm per block per chunk. Memory: 2 x blocks x N x D
+    values per prompt (75.5 MB in bf16 for cosmos2b's 18 blocks x 512 tokens x 2048).
+    """
+    from wam_jax.models.video_dit import TextKV
+
+    if cfg.video.use_crossattn_projection:
+        raise ValueError("serving_text_kv takes the contexts of a cached-text model (wam.cache_text first)")
+    dt = jnp.dtype(cfg.compute_dtype)
+    return TextKV(cfg.video, dt, cfg.video.hook_block + 1).apply({"params": nn.unbox(params)["video"]}, contexts)
 
 
 def unrolled_video_config(cfg: ModelConfig) -> ModelConfig:
