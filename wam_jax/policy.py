@@ -165,7 +165,7 @@ class Policy:
     @classmethod
     def create(cls, cfg: Config, model_params: dict, prompts: Sequence[str], prompt_rows, *,
                action_scale=None, action_offset=None, cache_text: bool = True,
-               weights_dtype: str | None = "compute", unroll_blocks: bool = True,
+               weights_dtype: str | None = "compute", unroll_blocks: bool | None = None,
                precompute_time_cond: bool = True, fuse_projections: bool = True,
                text_kv_max_bytes: int = 2 << 30, **kw) -> Policy:
         """From model params in memory (training layout, top-level ``video/vae/text/motion``).
@@ -180,7 +180,9 @@ class Policy:
           weights_dtype: ``"compute"`` casts >= 2-d float params to ``model.compute_dtype`` once
             (``wam.inference_params``; no-op for fp32 compute), None keeps fp32 master weights.
           unroll_blocks: compile the Video-DiT block scan fully unrolled (``video.scan_unroll``): the
-            same numbers as the rolled loop, without its per-block loop overhead at batch-1 latency.
+            same numbers as the rolled loop, without its per-block loop overhead at batch-1 latency
+            (1.1 ms of 12.2 per chunk on an H100). None (default) = on accelerators only: on CPU the
+            loop costs nothing measurable and unrolling only lengthens the compile.
           precompute_time_cond: compute the flow-time constants (timestep embeddings, every block's
             AdaLN modulation; ``wam.serving_time_conditioning``) once now instead of in every chunk:
             the same numbers. One-pass regime (``wam.future_flow_steps == 1``) only; ignored otherwise.
@@ -205,6 +207,8 @@ class Policy:
             # the one-pass regime never runs Video-DiT blocks after the hook: keep blocks 0..hook_block
             # only (exact; less memory, and no per-call slice of the stacked block params)
             tree = wam.truncate_video_blocks(model_cfg, tree)
+        if unroll_blocks is None:
+            unroll_blocks = jax.default_backend() != "cpu"
         if unroll_blocks:
             model_cfg = wam.unrolled_video_config(model_cfg)
         if fuse_projections:

@@ -4,6 +4,7 @@ infers, with its own config, norm stats and prompt table."""
 
 from __future__ import annotations
 
+import jax
 import numpy as np
 from conftest import IMAGE_SIZE
 
@@ -30,7 +31,11 @@ def test_trained_checkpoint_loads_and_infers(trained_checkpoint):
     from wam_jax.policy import _jitted_sample
 
     assert policy.jit_sample_fn is _jitted_sample(policy.model_cfg)
-    # the policy compiles the Video-DiT block scan fully unrolled (Policy.create's unroll_blocks)
-    assert policy.model_cfg.video.scan_unroll == policy.model_cfg.video.num_blocks
+    # Policy.create's serving layout: the Video-DiT block scan unrolled on accelerators only (on CPU it
+    # only lengthens the compile), the flow-time constants, the prompts' K/V and fused q/k/v kernels
+    unrolled = policy.model_cfg.video.scan_unroll == policy.model_cfg.video.num_blocks
+    assert unrolled == (jax.default_backend() != "cpu")
+    assert {"time_cond", "text_kv"} <= set(policy.params)
+    assert "qkv_proj" in policy.params["model"]["video"]["blocks"]["layers"]["self_attn"]
     md = policy.metadata
     assert md["step"] == 2 and md["embodiment"] == "g1_sim" and md["raw_state_dim"] == 35
