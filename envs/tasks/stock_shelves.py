@@ -2,7 +2,7 @@
 
 Scene (robot at the origin facing +x): a two-level open shelf unit (mocap) ahead, the upper board at
 chest height, the lower one at knee height; a small side table (mocap) ahead-left holding a drink (a
-capsule "can", standing) and a vegetable (a green box). The robot puts the drink on the upper board
+carton, standing) and a vegetable (a green box). The robot puts the drink on the upper board
 (standing, waist twist) and then squats to put the vegetable on the lower board.
 
 Reset randomises the shelf and table positions and where the two items stand on the table.
@@ -22,7 +22,11 @@ SHELF_HALF = (0.15, 0.32)  # board half extents
 UPPER_H = 0.82
 LOWER_H = 0.50
 SHELF_TOP = 1.15
-DRINK_R, DRINK_HALF = 0.027, 0.045  # capsule radius / half-length (height 0.144)
+# The drink is a carton (a box, 5 x 5 x 12 cm): the session-3 capsule "can" stood on its hemispherical end,
+# an unstable balance that any touch of the fingers tipped over (and it then rolled off the table); MJX-JAX
+# has no cylinder-box contact, so a box. 5 cm across fits the 9 cm open jaws with 2 cm to spare each side.
+DRINK_SIZE = (0.025, 0.025, 0.06)  # half extents
+DRINK_HALF = DRINK_SIZE[2]  # half height: the carton's centre is this far above the surface it stands on
 VEG_HALF = (0.03, 0.03, 0.03)
 TABLE_HALF = (0.16, 0.2)
 TABLE_H = 0.7
@@ -51,7 +55,7 @@ class StockShelves(Task):
             props.box(s, f"shelf_side{'lr'[side < 0]}", (hx, t, SHELF_TOP / 2), (0, side * (hy + t), SHELF_TOP / 2),
                       props.WOOD)
         props.table(spec, "item_table", (0.39, 0.49), TABLE_HALF, TABLE_H)
-        props.free_object(spec, "drink", props.CAPSULE, (DRINK_R, DRINK_HALF), (0.39, 0.42, TABLE_H + 0.08),
+        props.free_object(spec, "drink", props.BOX, DRINK_SIZE, (0.39, 0.42, TABLE_H + DRINK_HALF),
                           (0.85, 0.1, 0.1, 1.0), mass=0.15)
         props.free_object(spec, "vegetable", props.BOX, VEG_HALF, (0.39, 0.56, TABLE_H + VEG_HALF[2]),
                           (0.2, 0.7, 0.2, 1.0), mass=0.1)
@@ -72,7 +76,7 @@ class StockShelves(Task):
         mocap_pos, mocap_quat = props.place_mocap(mocap_pos, mocap_quat, self.table_mocap, tx, ty)
         # the drink stands on the near-right part of the table, the vegetable on the far-left part
         qpos = props.place_free(qpos, self.drink_qpos, tx + props.uniform(k[4], self.item_dx), ty - 0.09,
-                                TABLE_H + DRINK_HALF + DRINK_R + 0.002)
+                                TABLE_H + DRINK_HALF + 0.002)
         qpos = props.place_free(qpos, self.veg_qpos, tx + props.uniform(k[5], self.item_dx), ty + 0.08,
                                 TABLE_H + VEG_HALF[2] + 0.002)
         return qpos, mocap_pos, mocap_quat, {}
@@ -93,7 +97,7 @@ class StockShelves(Task):
     def staged_success(self, sim, qpos, mocap_pos, info):
         """A goal configuration (for tests): drink on the upper board, vegetable on the lower. Returns qpos."""
         s = mocap_pos[self.shelf_mocap]
-        qpos = props.place_free(qpos, self.drink_qpos, s[0], s[1] + 0.1, UPPER_H + DRINK_HALF + DRINK_R + 0.002)
+        qpos = props.place_free(qpos, self.drink_qpos, s[0], s[1] + 0.1, UPPER_H + DRINK_HALF + 0.002)
         return props.place_free(qpos, self.veg_qpos, s[0], s[1] - 0.1, LOWER_H + VEG_HALF[2] + 0.002)
 
     def privileged(self, sim, data, info) -> dict:
