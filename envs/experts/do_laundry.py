@@ -26,7 +26,9 @@ def plan(obs) -> wb.Plan:
     cloth, opening = pr["cloth_pos"], pr["opening"]
     held = wb.holding(obs, SIDE, cloth)
     yaw_p = wb.facing(obs, cloth[:2], 0.35)
-    pick, _ = wb.grasp(obs, SIDE, cloth, wb.spot_for(cloth[:2], yaw_p, HAND), yaw_p, hold_height=True)
+    # half the default push on the hand's remaining error (at 0.6 the open hand swung across the 6 cm item,
+    # a finger landed on it and knocked it off the stool; N=40: 29 -> 34 of 40)
+    pick, _ = wb.grasp(obs, SIDE, cloth, wb.spot_for(cloth[:2], yaw_p, HAND), yaw_p, hold_height=True, boost=0.3)
     drop = opening + jnp.array([REACH_IN, 0.0, 0.03])
     place = wb.carry(obs, SIDE, drop, wb.spot_for(drop[:2], 0.0, (HAND[0] + 0.02, HAND[1])), 0.0,
                      point=wb.FWD, release_xy=0.05, release_z=0.04, carry_xy=(0.28, -0.18))

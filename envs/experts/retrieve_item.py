@@ -25,6 +25,10 @@ PUSH_DZ = 0.06  # push height above the drawer floor (the front spans -0.03..0.1
 # table and was knocked out of the jaws. (Lower than the table top + 0.1 it hit the table's edge.)
 LIFT_ABOVE = 0.06
 CARRY_ABOVE = 0.09
+# half the default proportional push on the hand's remaining error near the bag: at 0.6 the open hand
+# swung 3-5 cm across the bag along the finger axis (jaws 9 cm, bag 6 cm), a finger landed on it and
+# pushed it toward the drawer's back wall, attempt after attempt (N=40: 0.6 -> 26, 0.3 -> 31, 0 -> 28)
+GRASP_BOOST = 0.3
 RETREAT = 0.12  # after the release the open hand rises this far above the bag before the arm swings away
 
 
@@ -42,7 +46,7 @@ def plan(obs) -> wb.Plan:
     # the pelvis stays up until the hand is above the drawer's front (hanging low, the squatting robot's
     # hand pushed the front and shut the drawer)
     pick, _ = wb.grasp(obs, SIDE, bag, spot, 0.0, walk_tol=0.06, hold_height=True, hold_above=FRONT_CLEAR,
-                       hover=0.12, waist_pitch=WAIST_PITCH, close_z=0.025)
+                       hover=0.12, waist_pitch=WAIST_PITCH, close_z=0.025, boost=GRASP_BOOST)
     # ... and the hand first rises straight up behind the front: swinging forward from the hanging pose it
     # pressed on the front's top edge and pushed the drawer in
     site = pr[f"grasp_{SIDE}"]

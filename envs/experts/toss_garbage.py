@@ -22,7 +22,8 @@ def plan(obs) -> wb.Plan:
     # the pelvis stays up until the hand hovers above the garbage: squatting first dropped the hand to the
     # garbage's height behind it, and it pushed the garbage off the stool on the way in
     pick, _ = wb.grasp(obs, SIDE, g, wb.spot_for(g[:2], 0.0, HAND), 0.0, obj_yaw=ctl.yaw_of(pr["garbage_quat"]),
-                       hold_height=True, hold_above=0.09, hover=0.12)
+                       hold_height=True, hold_above=0.09, hover=0.12,
+                       boost=0.3)  # half the default push on the hand's error: less swing into the garbage
     yaw_c = wb.facing(obs, can[:2], 0.35)
     drop = can.at[2].set(pr["can_rim"] + 0.16)
     place = wb.carry(obs, SIDE, drop, wb.spot_for(can[:2], yaw_c, HAND), yaw_c, release_xy=0.07, release_z=0.1)

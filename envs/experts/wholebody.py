@@ -299,9 +299,10 @@ def with_arm(plan: Plan, side: str, q, grip):
 
 def grasp(obs, side: str, p_obj, spot_xy, spot_yaw, *, point=FWD_DOWN, approach=0.07, close_at=0.028,
           waist_pitch=0.2, walk_tol=0.05, height=None, lift=0.0, hover=0.08, hold_height=False,
-          measured_waist=False, close_z=0.015, obj_yaw=None, hold_above=0.02):
+          measured_waist=False, close_z=0.015, obj_yaw=None, hold_above=0.02, boost=0.6):
     """Walk to ``spot`` (pelvis xy, yaw), then squat / reach to ``p_obj`` from ``approach`` m behind along the
-    pointing direction and close the gripper when the grasp site is within ``close_at``."""
+    pointing direction and close the gripper when the grasp site is within ``close_at``. ``boost``: the
+    proportional correction of ``reach`` (lower = less swing across a small object while closing in)."""
     vx, vy, wz, e_pos, e_yaw = base_to(obs, spot_xy, spot_yaw)
     walking = (e_pos > walk_tol) | (e_yaw > 0.15)
     pt = heading_dir(obs, *point)
@@ -333,7 +334,7 @@ def grasp(obs, side: str, p_obj, spot_xy, spot_yaw, *, point=FWD_DOWN, approach=
     # IK with the *measured* waist: squatting, the torso pitches ~0.5 rad while 0.2 is planned, and IK for
     # the planned waist put the hand 10-15 cm below / behind the object
     w_ik = current(obs)[0][g1.WAIST] if measured_waist else waist
-    q = reach(obs, side, tgt, h, w_ik, pt, fy)
+    q = reach(obs, side, tgt, h, w_ik, pt, fy, boost=boost)
     reach_plan = with_arm(dataclasses.replace(standing(0.0, 0.0, 0.0, h), waist=waist), side, q,
                           jnp.where((dist < close_at) & (jnp.abs(site[2] - p_obj[2]) < close_z), 0.0, 1.0))
     return select(walking, standing(vx, vy, wz), reach_plan), dist
