@@ -135,8 +135,8 @@ def test_precomputed_time_conditioning_and_fused_qkv_same_chunk(env):
     assert "q_proj" not in sa and sa["qkv_proj"]["kernel"].shape == (CFG.video.num_blocks, d, 3 * d)
     assert set(fused["motion"]["blocks_1"]["attn"]) == {"to_qkv", "to_out"}  # odd = self-attention
     assert "to_qkv" not in fused["motion"]["blocks_0"]["attn"]  # even = cross-attention, unchanged
-    np.testing.assert_allclose(sample(fused, tc, key), sample(params, None, key), rtol=1e-5, atol=1e-5)
-    # the prompts' cross-attention K/V cached per block (after wam.cache_text): the same chunk again
+    # + the prompts' cross-attention K/V cached per block (after wam.cache_text): the whole serving layout
+    # (time_cond + fused q/k/v + text K/V) gives the same chunk
     c_cfg, c_params, ctx = cache_text(CFG, params, rows)
     kv = serving_text_kv(c_cfg, c_params, ctx)
     v = CFG.video
@@ -145,10 +145,11 @@ def test_precomputed_time_conditioning_and_fused_qkv_same_chunk(env):
     c_sample = jax.jit(lambda p, t, kv, k: c_model.apply({"params": p}, batch["frames"][:, 0], batch["state"], ctx,
                                                          batch["embodiment_id"], k, time_cond=t, text_kv=kv,
                                                          method=MotionWAM.sample_actions))
-    np.testing.assert_allclose(c_sample(fuse_qkv(c_params), tc, kv, key), sample(params, None, key),
-                               rtol=1e-5, atol=1e-5)
+    f_params = fuse_qkv(c_params)
+    served = c_sample(f_params, tc, kv, key)
+    np.testing.assert_allclose(served, sample(params, None, key), rtol=1e-5, atol=1e-5)
     swapped = tuple(a[:, ::-1] for a in kv)  # the other sample's prompt: the K/V are really read
-    assert float(jnp.max(jnp.abs(c_sample(c_params, tc, swapped, key) - c_sample(c_params, tc, kv, key)))) > 1e-4
+    assert float(jnp.max(jnp.abs(c_sample(f_params, tc, swapped, key) - served))) > 1e-4
 
 
 def test_cached_text_and_iterative_features(env):
