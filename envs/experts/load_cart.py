@@ -47,7 +47,8 @@ def plan(obs) -> wb.Plan:
     yaw_p = ctl.yaw_of(pr["cloth_quat"])
     yaw_p = yaw_p - jnp.round(yaw_p / jnp.pi) * jnp.pi
     pick, _ = wb.grasp(obs, SIDE, cloth, wb.spot_for(cloth[:2], yaw_p, HAND), yaw_p, lift=GRASP_LIFT,
-                       close_z=GRASP_LIFT + 0.02, close_at=0.035)
+                       close_z=GRASP_LIFT + 0.02, close_at=0.035,
+                       boost=0.3)  # half reach's default push on the hand's error: less swing into the clothes
     # the hanging hand starts below the table top, under its near edge (it crept along the edge for ~8 s):
     # first lift it, close to the body, above the top
     site = pr[f"grasp_{SIDE}"]
