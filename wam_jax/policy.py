@@ -27,10 +27,11 @@ Observation of :meth:`Policy.infer` (one robot step, unbatched; also the server'
 ``obs_batch`` of :meth:`Policy.sample_fn` (the TEAM contract): ``{"image": uint8 (B, S, S*V, 3),
 "state": f32 (B, 64) normalised, "prompt_id": int32 (B,), "embodiment_id": int32 (B,)}``. ``params`` is
 :attr:`Policy.params` = ``{"model": model params, "prompts": prompt-table rows (P, ...),
-"action_scale": (E, 66), "action_offset": (E, 66)}`` and optionally ``"time_cond"`` (the flow-time
-constants of ``wam.serving_time_conditioning``, built by :meth:`Policy.create`): prompt rows, the
-per-embodiment affine action de-normalisation and the constants travel as arrays, so nothing large is baked into the compiled program and another
-checkpoint of the same shape reuses the compilation.
+"action_scale": (E, 66), "action_offset": (E, 66)}`` and, as :meth:`Policy.create` builds them,
+``"time_cond"`` (the flow-time constants of ``wam.serving_time_conditioning``) and ``"text_kv"`` (every
+prompt's cross-attention K/V, ``wam.serving_text_kv``): prompt rows, the per-embodiment affine action
+de-normalisation and the constants travel as arrays, so nothing large is baked into the compiled program
+and another checkpoint of the same shape reuses the compilation.
 
 This module imports jax/flax and the model, never mujoco, torch or grain.
 """
