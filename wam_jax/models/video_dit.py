@@ -71,8 +71,8 @@ class Attention(nn.Module):
 
     Self-attention params may hold one fused ``qkv_proj`` kernel (D, 3D) instead of q/k/v_proj (the
     serving layout of :func:`wam_jax.models.wam.fuse_qkv`): one matmul instead of three, same numbers.
-    ``kv``: precomputed (k, v) (B|1, S, heads, hd) in the compute dtype (k after its RMSNorm), as
-    :meth:`project_kv` returns them (the serving cache of a prompt's cross-attention K/V).
+    ``kv``: precomputed (k, v) (B|1, S, heads, hd) in the compute dtype (k after its RMSNorm), as a
+    ``kv_only=True`` call returns them (the serving cache of a prompt's cross-attention K/V, :class:`TextKV`).
     """
 
     cfg: VideoDiTConfig
