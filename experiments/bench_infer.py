@@ -202,17 +202,15 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
             first_call("video_hooked_unrolled", f_video_u, s_params, cond, ctx, key)
         # + the flow-time constants computed once (wam.serving_time_conditioning): what Policy.create compiles
         tc = serving_time_conditioning(c_cfg, s_params)
-        f_chunk_t = jax.jit(lambda p, t, *a: u_model.apply({"params": p}, *a, time_cond=t,
-                                                           method=MotionWAM.sample_actions))
-        chunk_t = first_call("chunk_time_cond", f_chunk_t, s_params, tc, frame, state, ctx, eid, key)
+        f_chunk_t = jax.jit(lambda p, t, kv, *a: u_model.apply({"params": p}, *a, time_cond=t, text_kv=kv,
+                                                               method=MotionWAM.sample_actions))
+        chunk_t = first_call("chunk_time_cond", f_chunk_t, s_params, tc, None, frame, state, ctx, eid, key)
         res["time_cond_max_abs_diff"] = max_diff(chunk_t, chunk_u)
         # + one fused q/k/v kernel per self-attention (wam.fuse_qkv) + the prompt's cross-attention K/V
         # cached (wam.serving_text_kv): what Policy.create compiles
         f_params = fuse_qkv(s_params)
         text_kv = serving_text_kv(c_cfg, s_params, ctx)
-        f_chunk_f = jax.jit(lambda p, t, kv, *a: u_model.apply({"params": p}, *a, time_cond=t, text_kv=kv,
-                                                               method=MotionWAM.sample_actions))
-        chunk_f = first_call("chunk_policy", f_chunk_f, f_params, tc, text_kv, frame, state, ctx, eid, key)
+        chunk_f = first_call("chunk_policy", f_chunk_t, f_params, tc, text_kv, frame, state, ctx, eid, key)
         res["policy_layout_max_abs_diff"] = max_diff(chunk_f, chunk_u)
         f_motion_t = jax.jit(lambda p, t, *a: u_model.apply(
             {"params": p}, *a, method=lambda mod, f, s, e, k: mod.motion.sample(mod.motion.context(s, f, e), k,

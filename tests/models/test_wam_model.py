@@ -124,8 +124,7 @@ def test_precomputed_time_conditioning_and_fused_qkv_same_chunk(env):
     key = jax.random.PRNGKey(11)
     np.testing.assert_allclose(sample(params, tc, key), sample(params, None, key), rtol=1e-5, atol=1e-5)
     # the constants are really used: modulations of another flow time change the chunk
-    wrong = jax.tree.map(lambda a: a, tc)
-    wrong["motion"] = jax.tree.map(lambda a: a[::-1], tc["motion"])
+    wrong = {**tc, "motion": jax.tree.map(lambda a: a[::-1], tc["motion"])}
     assert float(jnp.max(jnp.abs(sample(params, wrong, key) - sample(params, tc, key)))) > 1e-3
     with pytest.raises(ValueError, match="one-pass regime"):
         serving_time_conditioning(_with_wam(future_flow_steps=2), params)

@@ -102,6 +102,12 @@ class CategorySpecificLinear(nn.Module):
         return y.reshape(x.shape[:-1] + (self.features,))
 
 
+def cross_attends(block_index: int) -> bool:
+    """Whether Motion-DiT block ``block_index`` cross-attends to the video features (even blocks) or
+    self-attends (odd blocks)."""
+    return block_index % 2 == 0
+
+
 def sinusoid(t: Array, dim: int, *, flip_sin_to_cos: bool, shift: float) -> Array:
     """Sinusoidal embedding of a float array ``t`` (...,) -> (..., dim), fp32.
 
@@ -234,7 +240,7 @@ class MotionDiT(nn.Module):
         # shared trunk
         self.time_lin1 = Linear(c.width, (None, "embed"), jnp.float32)
         self.time_lin2 = Linear(c.width, ("embed", None), jnp.float32)
-        self.blocks = [MotionBlock(c, cross=(i % 2 == 0), dtype=self.dtype)
+        self.blocks = [MotionBlock(c, cross=cross_attends(i), dtype=self.dtype)
                        for i in range(c.num_blocks)]
         self.norm_out = Linear(2 * c.width, ("embed", "adaln"), jnp.float32)  # (shift, scale)
         self.proj_out = Linear(c.hidden_size, ("embed", "motion_hidden"), self.dtype)

@@ -372,6 +372,8 @@ def fuse_qkv(params: dict) -> dict:
     to_v`` -> ``to_qkv`` (kernel (D, 3D), bias (3D,)). The modules detect the fused kernel: one matmul
     instead of three per self-attention, the same numbers. Cross-attention is left as is.
     """
+    from wam_jax.models.motion_dit import cross_attends
+
     params = nn.unbox(params)
 
     def cat(parts: list[dict]) -> dict:
@@ -389,8 +391,8 @@ def fuse_qkv(params: dict) -> dict:
     motion = dict(params["motion"])
     for name, blk in motion.items():
         attn = blk.get("attn") if isinstance(blk, dict) else None
-        if attn is None or "to_qkv" in attn or int(name.rsplit("_", 1)[-1]) % 2 == 0:
-            continue  # not a block, already fused, or a cross-attention block (even index)
+        if attn is None or "to_qkv" in attn or cross_attends(int(name.rsplit("_", 1)[-1])):
+            continue  # not a block (blocks_<i>), already fused, or a cross-attention block
         attn = dict(attn)
         attn["to_qkv"] = cat([attn.pop("to_q"), attn.pop("to_k"), attn.pop("to_v")])
         motion[name] = {**blk, "attn": attn}
