@@ -29,6 +29,10 @@ in the compute dtype (no checkpoint, no host copy of 2B weights). Measured, each
 
   * ``policy`` (``--run.policy``, default on): ``Policy.infer`` (h2d / compute / d2h) and the loopback
     WebSocket round trip, through :func:`experiments.bench_policy.run_policy_bench` in the same process.
+  * ``--run.policy-chunk-only``: build, compile and time ``chunk_policy`` alone (no other variant);
+  * ``--run.xla-flag-sets NAME=FLAGS ...``: run ``chunk_policy`` once per flag set, each in its own
+    process with ``XLA_FLAGS=FLAGS`` (XLA reads its flags once per process), and tabulate them
+    (``base=`` = no extra flags); the subprocesses use the preset named by ``--config``.
 Prints a table and writes JSON (median / p99 / mean ms, Hz, XLA FLOP counts, ratios) to ``--run.out``.
 """
 
@@ -62,6 +66,9 @@ class BenchArgs:
     unroll: bool = True  # also time the serving chunk with the Video-DiT block scan unrolled
     quick: bool = False  # only the serving variants: vae_encode, *_unrolled, motion_4steps*, chunk_policy
     profile_dir: str = ""  # write a device trace of the fastest chunk variant here (+ top kernels in the JSON)
+    policy_chunk_only: bool = False  # only chunk_policy (Policy.create's layout); for flag sweeps
+    xla_flag_sets: tuple[str, ...] = ()  # NAME=FLAGS: chunk_policy in one subprocess per flag set
+    flag_set_timeout_s: float = 240.0  # per subprocess of --run.xla-flag-sets
 
 
 def _stats(ms: list[float]) -> dict:
@@ -163,6 +170,21 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
     def max_diff(x, y) -> float:
         return float(jnp.max(jnp.abs(x.astype(jnp.float32) - y.astype(jnp.float32))))
 
+    if args.policy_chunk_only:
+        c_cfg, c_params, ctx = cache_text(m, params, rows)
+        s_params = truncate_video_blocks(c_cfg, c_params)
+        del params, c_params
+        u_model = MotionWAM(unrolled_video_config(c_cfg))
+        f_chunk_t = jax.jit(lambda p, t, kv, *a: u_model.apply({"params": p}, *a, time_cond=t, text_kv=kv,
+                                                               method=MotionWAM.sample_actions))
+        tc = serving_time_conditioning(c_cfg, s_params)
+        text_kv = serving_text_kv(c_cfg, s_params, ctx)
+        f_params = fuse_qkv(s_params)
+        del s_params
+        chunk_f = first_call("chunk_policy", f_chunk_t, f_params, tc, text_kv, frame, state, ctx, eid, key)
+        if not np.isfinite(np.asarray(chunk_f, np.float32)).all():
+            raise RuntimeError("non-finite actions from the random-param chunk; the benchmark would time garbage")
+        return _finish(res, stages, compile_s, args, sync)
     cond = first_call("vae_encode", f_vae, params, frame)
     # text projection cached once per prompt (exact; see wam.cache_text); blocks 0..hook_block sliced once
     c_cfg, c_params, ctx = cache_text(m, params, rows)
@@ -220,6 +242,11 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
         it_model = MotionWAM(dataclasses.replace(m, wam=dataclasses.replace(m.wam, future_flow_steps=args.iterative_steps)))
         f_it = jax.jit(lambda p, *a: it_model.apply({"params": p}, *a, method=MotionWAM.sample_actions))
         first_call(f"chunk_iterative_{args.iterative_steps}", f_it, params, frame, state, rows, eid, key)
+    return _finish(res, stages, compile_s, args, sync)
+
+
+def _finish(res: dict, stages: dict, compile_s: dict, args: BenchArgs, sync) -> dict:
+    """Time every registered stage (+ XLA FLOPs, the profile of the fastest chunk, stage sums)."""
     res["compile_s"] = compile_s
     _log(f"compiled: {compile_s}")
 
@@ -255,11 +282,17 @@ def _profile(stage, name: str, log_dir: str, sync, calls: int = 5, top: int = 25
     import jax
 
     fn, a = stage
+    out: dict = {"stage": name, "calls": calls, "log_dir": log_dir}
+    try:  # the optimised HLO of the traced program, to map kernel names to ops (compilation is cached)
+        os.makedirs(log_dir, exist_ok=True)
+        with gzip.open(os.path.join(log_dir, f"{name}.hlo.txt.gz"), "wt") as f:
+            f.write(fn.lower(*a).compile().as_text())
+    except Exception as e:  # noqa: BLE001 - the trace stands on its own
+        out["hlo_error"] = f"{type(e).__name__}: {e}"
     with jax.profiler.trace(log_dir, create_perfetto_trace=True):
         for _ in range(calls):
             sync(fn(*a))
     found = sorted(glob.glob(os.path.join(log_dir, "**", "perfetto_trace.json.gz"), recursive=True))
-    out: dict = {"stage": name, "calls": calls, "log_dir": log_dir}
     if not found:
         out["error"] = "no perfetto_trace.json.gz written"
         return out
@@ -285,7 +318,52 @@ def _profile(stage, name: str, log_dir: str, sync, calls: int = 5, top: int = 25
                         "top_ops": [{"name": k[:160], "ms_per_call": us / 1e3 / calls, "count_per_call": n / calls,
                                      "share": us / total_us if total_us else 0.0} for k, us, n in rows[:top]]})
     out["threads"] = sorted(threads, key=lambda r: -r["busy_ms_per_call"])
+    if out["threads"]:
+        busiest = max(per_thread, key=lambda k: sum(sum(v) for v in per_thread[k].values()))
+        out["gaps"] = _gap_summary([e for e in events if e.get("ph") == "X" and "dur" in e
+                                    and (e.get("pid"), e.get("tid")) == busiest])
+    out["host"] = _host_summary([e for e in events if e.get("ph") == "X" and "dur" in e
+                                 and e.get("pid") not in dev_pids], calls)
     return out
+
+
+def _gap_summary(kernels: list[dict], call_gap_us: float = 150.0) -> dict:
+    """Where the busiest device lane is idle: kernels sorted by start, split into calls at idle gaps
+    longer than ``call_gap_us``; per call its span (first kernel start -> last kernel end), the summed
+    idle time between kernels, a histogram of those gaps and the kernels after the longest ones."""
+    ks = sorted(kernels, key=lambda e: float(e["ts"]))
+    spans, idle, hist, longest = [], [], {"<2us": 0, "2-5us": 0, "5-20us": 0, "20-500us": 0}, []
+    start = prev_end = None
+    for e in ks:
+        ts, end = float(e["ts"]), float(e["ts"]) + float(e["dur"])
+        if prev_end is not None and ts - prev_end > call_gap_us:
+            spans.append(prev_end - start)
+            start = None
+        if start is None:
+            start = ts
+            idle.append(0.0)
+        elif prev_end is not None:
+            gap = max(0.0, ts - prev_end)
+            idle[-1] += gap
+            hist["<2us" if gap < 2 else "2-5us" if gap < 5 else "5-20us" if gap < 20 else "20-500us"] += 1
+            longest.append((gap, e.get("name", "?")[:120]))
+        prev_end = end if prev_end is None else max(prev_end, end)
+    if start is not None:
+        spans.append(prev_end - start)
+    longest.sort(key=lambda r: -r[0])
+    return {"calls_found": len(spans), "span_ms_per_call": float(np.median(spans)) / 1e3 if spans else None,
+            "idle_ms_per_call": float(np.median(idle)) / 1e3 if idle else None,
+            "gap_histogram_per_call": {k: v / max(1, len(spans)) for k, v in hist.items()},
+            "longest_gaps_us": [{"gap_us": g, "next_kernel": n} for g, n in longest[:12]]}
+
+
+def _host_summary(events: list[dict], calls: int, top: int = 15) -> list[dict]:
+    """The longest host-side events (dispatch, transfers, waits), summed over the traced calls."""
+    acc: dict[str, list[float]] = {}
+    for e in events:
+        acc.setdefault(e.get("name", "?")[:120], []).append(float(e["dur"]))
+    rows = sorted(acc.items(), key=lambda kv: -sum(kv[1]))[:top]
+    return [{"name": k, "ms_per_call": sum(v) / 1e3 / calls, "count_per_call": len(v) / calls} for k, v in rows]
 
 
 # ----------------------------------------------------------------------------------------- torch
@@ -495,6 +573,13 @@ def _print(res: dict) -> None:
               f"{th['events_per_call']:.0f} events/call; top (ms/call, count/call):")
         for r in th["top_ops"][:12]:
             print(f"| {r['ms_per_call']:8.3f} {r['count_per_call']:6.0f}  {r['name'][:100]}")
+    gaps = (prof or {}).get("gaps")
+    if gaps:
+        print(f"busiest lane: span {gaps['span_ms_per_call']:.2f} ms/call, idle between kernels "
+              f"{gaps['idle_ms_per_call']:.2f} ms/call over {gaps['calls_found']} calls; gaps/call "
+              f"{gaps['gap_histogram_per_call']}")
+    for r in (prof or {}).get("host", [])[:8]:
+        print(f"| host {r['ms_per_call']:8.3f} ms/call {r['count_per_call']:6.1f}x  {r['name'][:90]}")
     if "goal" in res:
         print(res["goal"])
 
@@ -567,6 +652,59 @@ def run(cfg, args: BenchArgs) -> dict:
     return res
 
 
+def run_flag_sets(preset: str, args: BenchArgs) -> dict:
+    """``chunk_policy`` of ``preset`` once per ``NAME=FLAGS`` in ``args.xla_flag_sets``, each in its own
+    process with those ``XLA_FLAGS`` (appended to the inherited ones); JAX is never imported here, so the
+    parent holds no device memory. Returns (and writes to ``args.out``) {name: flags, timing, compile}."""
+    import subprocess
+    import tempfile
+
+    res: dict = {"config": preset, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+                 "command": " ".join(sys.argv), "flag_sets": {}}
+    tmp = tempfile.mkdtemp(prefix="xla_flag_sets_")
+    for item in args.xla_flag_sets:
+        name, sep, flags = item.partition("=")
+        if not sep or not name:
+            raise ValueError(f"--run.xla-flag-sets entry {item!r} must be NAME=FLAGS (FLAGS may be empty)")
+        out = os.path.join(tmp, f"{name}.json")
+        cmd = [sys.executable, "-m", "experiments.bench_infer", "--config", preset, "--run.policy-chunk-only",
+               "--run.no-policy", "--run.no-torch-ref", "--run.iters", str(args.iters), "--run.warmup",
+               str(args.warmup), "--run.out", out]
+        env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {flags}".strip()}
+        _log(f"flag set {name!r}: XLA_FLAGS={env['XLA_FLAGS']!r}")
+        entry: dict = {"xla_flags": env["XLA_FLAGS"]}
+        t = time.perf_counter()
+        try:
+            p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=args.flag_set_timeout_s)
+            entry["rc"] = p.returncode
+            if p.returncode:
+                entry["stderr_tail"] = p.stderr[-1500:]
+        except subprocess.TimeoutExpired:
+            entry["rc"] = "timeout"
+        entry["wall_s"] = time.perf_counter() - t
+        if os.path.exists(out):
+            with open(out) as f:
+                sub = json.load(f)
+            jx = sub.get("jax", {})
+            entry["timing"] = jx.get("timing", {}).get("chunk_policy")
+            entry["compile_s"] = jx.get("compile_s", {}).get("chunk_policy")
+            entry["device"] = sub.get("device")
+        res["flag_sets"][name] = entry
+        med = (entry.get("timing") or {}).get("median_ms")
+        _log(f"flag set {name!r}: rc {entry['rc']}, chunk_policy median {med} ms, wall {entry['wall_s']:.0f} s")
+        if args.out:
+            os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+            with open(args.out, "w") as f:
+                json.dump(res, f, indent=2)
+    print(f"\n{'flag set':<16}{'median ms':>11}{'p99 ms':>10}{'Hz':>9}{'compile s':>11}  XLA_FLAGS")
+    for name, e in res["flag_sets"].items():
+        tm = e.get("timing") or {}
+        failed = "" if e["rc"] == 0 else f"  (rc {e['rc']})"
+        print(f"{name:<16}{tm.get('median_ms', float('nan')):>11.3f}{tm.get('p99_ms', float('nan')):>10.3f}"
+              f"{tm.get('hz', float('nan')):>9.1f}{e.get('compile_s') or float('nan'):>11.1f}  {e['xla_flags']}{failed}")
+    return res
+
+
 @dataclasses.dataclass(frozen=True)
 class _Args:
     cfg: configs.Config
@@ -586,6 +724,9 @@ def main(argv=None) -> None:
     args = tyro.cli(_Args, default=_Args(configs.get_config(name), BenchArgs()), args=rest,
                     description="MotionWAM chunk-inference latency benchmark (JAX vs PyTorch). "
                                 "--config NAME picks the preset (default cosmos2b).")
+    if args.run.xla_flag_sets:
+        run_flag_sets(name, args.run)
+        return
     print(f"# resolved config (preset {name!r})\n{configs.to_json(args.cfg)}", flush=True)
     run(args.cfg, args.run)
 

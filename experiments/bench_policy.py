@@ -119,6 +119,8 @@ def run_policy_bench(cfg, out: str | None = None, args: BenchArgs = BenchArgs())
             for k in parts:
                 parts[k].append(r["policy_timing"][k])
     res["infer"] = {**_stats(lat), **{k: float(np.median(v)) for k, v in parts.items()}}
+    res["transfer"] = transfer_bench(policy.image_shape, policy.state_dim, policy.horizon, policy.action_dim,
+                                     iters=max(args.iters, 20))
 
     # one device call of max_batch observations
     bl = []
@@ -156,6 +158,58 @@ def run_policy_bench(cfg, out: str | None = None, args: BenchArgs = BenchArgs())
         with open(out, "w") as f:
             json.dump(res, f, indent=2)
     return res
+
+
+def transfer_bench(image_shape: tuple[int, ...], state_dim: int, horizon: int, action_dim: int,
+                   iters: int = 50, warmup: int = 5) -> dict:
+    """Fixed host<->device costs of one call, on a trivial jitted program of the policy's input and
+    output shapes (so only the transfers and the dispatch are timed): the request as separate arrays
+    (dict ``device_put`` + a numpy key) against ONE packed buffer (``Policy.run_batch``), and the result
+    fetched after ``block_until_ready`` against fetched directly. Medians in ms."""
+    import jax
+    import jax.numpy as jnp
+
+    from wam_jax.policy import request_layout
+
+    layout = request_layout(image_shape, state_dim, 1)
+
+    def body(obs, rng):
+        z = (obs["image"].astype(jnp.float32).mean() + obs["state"].sum() + obs["prompt_id"][0]
+             + obs["embodiment_id"][0] + rng[0].astype(jnp.float32))
+        return jnp.zeros((1, horizon, action_dim), jnp.float32) + z
+
+    f_dict = jax.jit(body)
+
+    def packed(buf):
+        obs = layout.unpack(buf)
+        return body(obs, obs.pop("rng"))
+
+    f_packed = jax.jit(packed)
+    rs = np.random.default_rng(0)
+    host = {"image": rs.integers(0, 256, (1, *image_shape), dtype=np.uint8),
+            "state": rs.standard_normal((1, state_dim)).astype(np.float32),
+            "prompt_id": np.zeros(1, np.int32), "embodiment_id": np.zeros(1, np.int32)}
+    key = np.asarray([0, 1], np.uint32)
+    variants = {
+        "dict_put+numpy_key/block+asarray": lambda: (f_dict(jax.device_put(host), key), True),
+        "packed_put/block+asarray": lambda: (f_packed(jax.device_put(layout.pack({**host, "rng": key}))), True),
+        "packed_put/asarray": lambda: (f_packed(jax.device_put(layout.pack({**host, "rng": key}))), False),
+        "packed_numpy_arg/asarray": lambda: (f_packed(layout.pack({**host, "rng": key})), False),
+    }
+    out = {}
+    for name, call in variants.items():
+        ms = []
+        for i in range(iters + warmup):
+            t = time.perf_counter()
+            y, block = call()
+            if block:
+                y.copy_to_host_async()
+                jax.block_until_ready(y)
+            np.asarray(y)
+            if i >= warmup:
+                ms.append((time.perf_counter() - t) * 1e3)
+        out[name] = _stats(ms)
+    return out
 
 
 def run_closed_loop_bench(policy, args: BenchArgs) -> dict:
@@ -202,6 +256,8 @@ def _print(res: dict) -> None:
     i = res["infer"]
     print(f"infer breakdown (median): h2d {i['h2d_ms']:.3f} ms, compute {i['compute_ms']:.2f} ms, "
           f"d2h {i['d2h_ms']:.3f} ms; batch {res['infer_batch']['obs_per_s']:.1f} obs/s")
+    for name, r in res.get("transfer", {}).items():
+        print(f"transfer only (trivial program), {name}: median {r['median_ms']:.3f} ms")
     if "websocket" in res:
         w = res["websocket"]
         print(f"websocket: server infer {w['server_infer_median_ms']:.2f} ms, protocol+socket overhead "

@@ -51,6 +51,7 @@ import numpy as np
 from wam_jax import motion_tokens as mt
 from wam_jax.configs import Config
 from wam_jax.serving.chunking import ChunkExecutor, ensemble_weights
+from wam_jax.serving.packing import PackedLayout
 from wam_jax.serving.protocol import BAD_REQUEST, UNKNOWN_PROMPT, RequestError, check_array, check_prompt
 
 __all__ = ["Policy", "load_policy", "action_affine", "state_transform_jax", "ChunkExecutor", "ensemble_weights", "bucket_size"]
@@ -89,6 +90,27 @@ def _sample(model_cfg, params: dict, obs_batch: dict, rng: jax.Array) -> jax.Arr
 def _jitted_sample(model_cfg):
     """One jitted sample function per (hashable, frozen) inference ModelConfig."""
     return jax.jit(functools.partial(_sample, model_cfg))
+
+
+def request_layout(image_shape: tuple[int, ...], state_dim: int, batch: int) -> PackedLayout:
+    """The byte layout of one device call's inputs (``run_batch``): the ``sample_fn`` observation keys
+    for ``batch`` rows plus the raw key (2,) uint32."""
+    return PackedLayout.of({"image": ((batch, *image_shape), np.uint8), "state": ((batch, state_dim), np.float32),
+                            "prompt_id": ((batch,), np.int32), "embodiment_id": ((batch,), np.int32),
+                            "rng": ((2,), np.uint32)})
+
+
+def _sample_packed(model_cfg, layout: PackedLayout, params: dict, packed: jax.Array) -> jax.Array:
+    """:func:`_sample` on one packed input buffer (see ``wam_jax.serving.packing``)."""
+    obs = layout.unpack(packed)
+    rng = obs.pop("rng")
+    return _sample(model_cfg, params, obs, rng)
+
+
+@functools.lru_cache(maxsize=32)
+def _jitted_sample_packed(model_cfg, layout: PackedLayout):
+    """One jitted packed-input sample function per (inference ModelConfig, request layout)."""
+    return jax.jit(functools.partial(_sample_packed, model_cfg, layout))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -359,8 +381,8 @@ class Policy:
         """Run prepared observations as ONE device call (padded to a power of two); blocks until the
         results are on the host. Returns one output dict per item (see :meth:`infer`).
 
-        ``policy_timing``: ``infer_ms`` the whole call; ``h2d_ms`` issuing the input copies (they are
-        asynchronous and overlap the dispatch); ``compute_ms`` from dispatch until the device result is
+        ``policy_timing``: ``infer_ms`` the whole call; ``h2d_ms`` issuing the input copy (the request's
+        arrays and key packed into one buffer, ``request_layout``; asynchronous, it overlaps the dispatch); ``compute_ms`` from dispatch until the device result is
         ready (includes waiting for the inputs); ``d2h_ms`` the result to host numpy (its copy is
         started as soon as the result exists).
         """
@@ -374,11 +396,14 @@ class Policy:
             "prompt_id": np.asarray([r.prompt_id for r in rows], np.int32),
             "embodiment_id": np.asarray([r.embodiment_id for r in rows], np.int32),
         }
+        layout = request_layout(self.image_shape, self.state_dim, b)
+        fn = _jitted_sample_packed(self.model_cfg, layout)
         with self._device_lock:
             t0 = time.perf_counter()
-            dev = jax.device_put(host)
+            # ONE host->device copy for the whole request (each array would be a transfer of its own)
+            dev = jax.device_put(layout.pack({**host, "rng": self._next_rng()}))
             t1 = time.perf_counter()
-            out = self.jit_sample_fn(self.params, dev, self._next_rng())
+            out = fn(self.params, dev)
             out.copy_to_host_async()
             out = jax.block_until_ready(out)
             t2 = time.perf_counter()

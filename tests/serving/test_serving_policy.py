@@ -120,6 +120,47 @@ def test_sample_fn_jits_and_vmaps(policy):
     for i in range(n):
         one = {"image": obs["image"][i], "state": np.stack([policy.state_fn(r) for r in raw[i]]),
                "prompt_id": obs["prompt_id"][i], "embodiment_id": np.zeros(b, np.int32)}
-        ref = policy.jit_sample_fn(policy.params, one, keys[i])  # the compiled B=1 program of infer
+        ref = policy.jit_sample_fn(policy.params, one, keys[i])  # the compiled B=1 program of sample_fn
         np.testing.assert_allclose(np.asarray(vm[i]), np.asarray(ref), rtol=1e-4, atol=1e-4)
     assert not np.allclose(np.asarray(vm[0]), np.asarray(vm[1]))  # different prompt/noise -> different chunk
+
+
+def test_infer_is_sample_fn_on_one_packed_transfer(policy):
+    """infer's device call (the request packed into one uint8 buffer, unpacked by bit casts inside the
+    program) gives sample_fn's chunk for the same observation and call key [seed, call count]."""
+    rs = np.random.default_rng(11)
+    obs = {"image": rs.integers(0, 256, policy.image_shape, dtype=np.uint8), "state": _raw_state(rs),
+           "prompt": PROMPTS[0]}
+    prep = policy.prepare(obs)
+    key = np.asarray([policy._seed, (policy._calls + 1) & 0xFFFFFFFF], np.uint32)  # the next call's key
+    got = policy.infer(obs)["actions"]
+    one = {"image": prep.image[None], "state": prep.state[None], "prompt_id": np.array([prep.prompt_id], np.int32),
+           "embodiment_id": np.array([prep.embodiment_id], np.int32)}
+    ref = np.asarray(policy.jit_sample_fn(policy.params, one, key))[0]
+    np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-5)
+
+
+def test_packed_layout_round_trips_bits_and_names_bad_fields():
+    import jax.numpy as jnp
+
+    from wam_jax.serving.packing import PackedLayout
+
+    rs = np.random.default_rng(3)
+    f = rs.standard_normal((2, 5)).astype(np.float32)
+    f[0, 0] = np.nan
+    arrays = {"img": rs.integers(0, 256, (2, 3, 3), dtype=np.uint8), "f": f,
+              "i": np.array([-7, 2**31 - 1, -(2**31)], np.int32), "k": np.array([1, 2**32 - 1], np.uint32),
+              "h": rs.standard_normal(3).astype(np.float16)}
+    layout = PackedLayout.of({k: (v.shape, v.dtype) for k, v in arrays.items()})
+    assert layout.nbytes % 8 == 0 and all(off % 8 == 0 for *_, off in layout.fields)
+    buf = layout.pack(arrays)
+    out = jax.jit(layout.unpack)(jnp.asarray(buf))
+    for k, v in arrays.items():
+        assert out[k].dtype == v.dtype and out[k].shape == v.shape
+        np.testing.assert_array_equal(np.asarray(out[k]).view(np.uint8), v.view(np.uint8))  # bit-exact
+    with pytest.raises(ValueError, match="'f' must be float32"):
+        layout.pack({**arrays, "f": f[:1]})
+    with pytest.raises(KeyError, match="'k' missing"):
+        layout.pack({k: v for k, v in arrays.items() if k != "k"})
+    with pytest.raises(ValueError, match="bool"):
+        PackedLayout.of({"b": ((2,), np.bool_)})
