@@ -20,6 +20,8 @@ CLEAR = 0.02  # the far wall this far in front of the table top's edge: pulled o
 LIFT = 0.03  # the basket's floor this far above the table top while stepping in
 OVER = 0.06  # the basket's centre this far past the top's front edge: lower it
 PITCH_GAIN = 1.5  # the hands' pointing turns up by this times the basket's pitch
+BOOST = 0.3  # reach's proportional correction while closing in on the grips
+EMPTY = 0.2  # a gripper closed below this opening holds nothing
 LIFT_RATE = 0.08  # m/s pelvis rise while lifting (at the default 0.25 m/s the basket was wrenched out of the jaws)
 
 
@@ -44,8 +46,10 @@ def _plan(obs):
     sl, sr = pr["grasp_left"], pr["grasp_right"]
     # pull only once both jaws have closed on the grips (at 0.85 open, i.e. still closing, the pull started
     # and a grip slid out of the loose jaws); closed on a 4 cm grip the opening reads ~0.44
+    # (and neither jaw closed on nothing, below EMPTY: pulling with one hand dropped the basket)
     held = (wb.holding(obs, "left", grips[0], radius=0.08, closed_below=0.6)
-            & wb.holding(obs, "right", grips[1], radius=0.08, closed_below=0.6))
+            & wb.holding(obs, "right", grips[1], radius=0.08, closed_below=0.6)
+            & (wb.opening(obs, "left") > EMPTY) & (wb.opening(obs, "right") > EMPTY))
     front = table[0] - TABLE_HALF[0]
     pt = wb.heading_dir(obs, *wb.FWD_DOWN)
     fy = jnp.asarray(wb.FINGERS_Y)
@@ -68,13 +72,18 @@ def _plan(obs):
 
     # IK with the *measured* waist: squatting, the torso pitches ~0.5 rad although 0.2 is planned, so IK
     # for the planned waist left both hands ~10-15 cm below and behind the grips
-    ql = wb.reach(obs, "left", approach(sl, grips[0]), h, w_meas, pt, fy)
-    qr = wb.reach(obs, "right", approach(sr, grips[1]), h, w_meas, pt, fy)
+    ql = wb.reach(obs, "left", approach(sl, grips[0]), h, w_meas, pt, fy, boost=BOOST)
+    qr = wb.reach(obs, "right", approach(sr, grips[1]), h, w_meas, pt, fy, boost=BOOST)
     # each hand closes on its own grip and stays closed near it: waiting for both within 3 cm at once, the
     # first hand drifted on and pushed the basket deeper under the table
     # (and only within 2.5 cm of its height: the pads are 3.6 cm tall, the grip 5 cm)
-    close_l = ((dl < 0.03) & (jnp.abs(sl[2] - grips[0, 2]) < 0.025)) | ((wb.opening(obs, "left") < 0.85) & (dl < 0.06))
-    close_r = ((dr < 0.03) & (jnp.abs(sr[2] - grips[1, 2]) < 0.025)) | ((wb.opening(obs, "right") < 0.85) & (dr < 0.06))
+    # ... but a jaw that closed on nothing (closed on a 4 cm grip it reads ~0.44; empty, ~0) reopens for a new
+    # try: kept closed near the grip, an empty hand waited there for the rest of the episode
+    ol, orr = wb.opening(obs, "left"), wb.opening(obs, "right")
+    close_l = ((((dl < 0.03) & (jnp.abs(sl[2] - grips[0, 2]) < 0.025)) | ((ol < 0.85) & (dl < 0.06)))
+               & (ol > EMPTY))
+    close_r = ((((dr < 0.03) & (jnp.abs(sr[2] - grips[1, 2]) < 0.025)) | ((orr < 0.85) & (dr < 0.06)))
+               & (orr > EMPTY))
     grab = wb.Plan(vx=vx * 0, vy=vy * 0, wz=wz * 0, height=h, waist=waist, arm_l=ql, arm_r=qr,
                    grip=jnp.where(jnp.stack([close_l, close_r]), 0.0, 1.0))
     grab = wb.select(walking, wb.standing(vx, vy, wz), grab)
@@ -85,7 +94,13 @@ def _plan(obs):
     up = low > top - 0.03  # at the top's height (the basket starts below it, already inside its x range)
     # far wall not yet clear of the table top, basket still at the shelf (once lifted off it, it never counts
     # as under again: swinging in the jaws, its centre moved back under and the hands were lowered again)
-    under = (b[0] + BASKET_IN[0] + 0.008 > front - CLEAR) & (b[2] < SHELF_H + 0.03)
+    # ... or its far wall's top edge still below the top and the wall clearly under it: a basket tipped
+    # near-end-up by the reaching hands (its far end against the rail) was grasped 5-9 cm off the shelf,
+    # counted as out, and lifted into the underside of the top, which wrenched it out of the jaws
+    far_x = b[0] + BASKET_IN[0] + 0.008
+    far_top = b + rb @ jnp.array([BASKET_IN[0] + 0.008, 0.0, 2 * BASKET_IN[2]])
+    under = (far_x > front - CLEAR) & ((b[2] < SHELF_H + 0.03)
+                                       | ((jnp.maximum(far_x, far_top[0]) > front + 0.01) & (far_top[2] < top - 0.01)))
     lifted = low > top + LIFT - 0.02
     over = (b[0] > front + OVER) & up
     z_shelf = SHELF_H + 0.005 + gz  # the grips' height with the basket sliding on the shelf
