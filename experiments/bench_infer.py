@@ -49,6 +49,7 @@ import traceback
 import numpy as np
 
 from wam_jax import configs
+from wam_jax.trace_summary import profile_calls
 
 
 @dataclasses.dataclass(frozen=True)
@@ -263,7 +264,7 @@ def _finish(res: dict, stages: dict, compile_s: dict, args: BenchArgs, sync) -> 
     res["xla_flops"] = flops
     if args.profile_dir:
         best = min(timing, key=lambda k: timing[k]["median_ms"] if k.startswith("chunk") else math.inf)
-        res["profile"] = _profile(stages[best], best, args.profile_dir, sync)
+        res["profile"] = profile_calls(stages[best], best, args.profile_dir, sync)
     parts = ("vae_encode", "video_hooked", "motion_4steps")
     if all(k in timing for k in parts):
         res["stage_sum_ms"] = sum(timing[k]["median_ms"] for k in parts)
@@ -273,100 +274,6 @@ def _finish(res: dict, stages: dict, compile_s: dict, args: BenchArgs, sync) -> 
     return res
 
 
-def _profile(stage, name: str, log_dir: str, sync, calls: int = 5, top: int = 25) -> dict:
-    """Trace ``calls`` calls of one stage; return the busiest device ops (summed over the calls) and the
-    device-busy time per call, read from the Perfetto trace that ``jax.profiler`` writes."""
-    import glob
-    import gzip
-
-    import jax
-
-    fn, a = stage
-    out: dict = {"stage": name, "calls": calls, "log_dir": log_dir}
-    try:  # the optimised HLO of the traced program, to map kernel names to ops (compilation is cached)
-        os.makedirs(log_dir, exist_ok=True)
-        with gzip.open(os.path.join(log_dir, f"{name}.hlo.txt.gz"), "wt") as f:
-            f.write(fn.lower(*a).compile().as_text())
-    except Exception as e:  # noqa: BLE001 - the trace stands on its own
-        out["hlo_error"] = f"{type(e).__name__}: {e}"
-    with jax.profiler.trace(log_dir, create_perfetto_trace=True):
-        for _ in range(calls):
-            sync(fn(*a))
-    found = sorted(glob.glob(os.path.join(log_dir, "**", "perfetto_trace.json.gz"), recursive=True))
-    if not found:
-        out["error"] = "no perfetto_trace.json.gz written"
-        return out
-    with gzip.open(found[-1], "rt") as f:
-        trace = json.load(f)
-    events = trace["traceEvents"] if isinstance(trace, dict) else trace
-    # device lanes: processes not named "/host..." (on GPU "/device:GPU:0", one thread per stream or
-    # XLA op/module line); summarised per thread so op lines and kernel lines are not added together
-    names = {(e.get("pid"), e.get("tid") if e.get("name") == "thread_name" else None): e.get("args", {}).get("name", "")
-             for e in events if e.get("ph") == "M" and e.get("name") in ("process_name", "thread_name")}
-    dev_pids = {p for (p, t), n in names.items() if t is None and "host" not in n.lower()}
-    per_thread: dict[tuple, dict[str, list[float]]] = {}
-    for e in events:
-        if e.get("ph") == "X" and e.get("pid") in dev_pids and "dur" in e:
-            per_thread.setdefault((e["pid"], e.get("tid")), {}).setdefault(e.get("name", "?"), []).append(float(e["dur"]))
-    threads = []
-    for (pid, tid), ops in per_thread.items():
-        total_us = sum(sum(v) for v in ops.values())
-        rows = sorted(((k, sum(v), len(v)) for k, v in ops.items()), key=lambda r: -r[1])
-        threads.append({"lane": f"{names.get((pid, None), pid)} / {names.get((pid, tid), tid)}",
-                        "busy_ms_per_call": total_us / 1e3 / calls,
-                        "events_per_call": sum(len(v) for v in ops.values()) / calls,
-                        "top_ops": [{"name": k[:160], "ms_per_call": us / 1e3 / calls, "count_per_call": n / calls,
-                                     "share": us / total_us if total_us else 0.0} for k, us, n in rows[:top]]})
-    out["threads"] = sorted(threads, key=lambda r: -r["busy_ms_per_call"])
-    if out["threads"]:
-        busiest = max(per_thread, key=lambda k: sum(sum(v) for v in per_thread[k].values()))
-        out["gaps"] = _gap_summary([e for e in events if e.get("ph") == "X" and "dur" in e
-                                    and (e.get("pid"), e.get("tid")) == busiest])
-    out["host"] = _host_summary([e for e in events if e.get("ph") == "X" and "dur" in e
-                                 and e.get("pid") not in dev_pids], calls)
-    return out
-
-
-def _gap_summary(kernels: list[dict], call_gap_us: float = 150.0) -> dict:
-    """Where the busiest device lane is idle: kernels sorted by start, split into calls at idle gaps
-    longer than ``call_gap_us``; per call its span (first kernel start -> last kernel end), the summed
-    idle time between kernels, a histogram of those gaps and the kernels after the longest ones."""
-    ks = sorted(kernels, key=lambda e: float(e["ts"]))
-    spans, idle, hist, longest = [], [], {"<2us": 0, "2-5us": 0, "5-20us": 0, "20-500us": 0}, []
-    start = prev_end = None
-    for e in ks:
-        ts, end = float(e["ts"]), float(e["ts"]) + float(e["dur"])
-        if prev_end is not None and ts - prev_end > call_gap_us:
-            spans.append(prev_end - start)
-            start = None
-        if start is None:
-            start = ts
-            idle.append(0.0)
-        elif prev_end is not None:
-            gap = max(0.0, ts - prev_end)
-            idle[-1] += gap
-            hist["<2us" if gap < 2 else "2-5us" if gap < 5 else "5-20us" if gap < 20 else "20-500us"] += 1
-            longest.append((gap, e.get("name", "?")[:120]))
-        prev_end = end if prev_end is None else max(prev_end, end)
-    if start is not None:
-        spans.append(prev_end - start)
-    longest.sort(key=lambda r: -r[0])
-    return {"calls_found": len(spans), "span_ms_per_call": float(np.median(spans)) / 1e3 if spans else None,
-            "idle_ms_per_call": float(np.median(idle)) / 1e3 if idle else None,
-            "gap_histogram_per_call": {k: v / max(1, len(spans)) for k, v in hist.items()},
-            "longest_gaps_us": [{"gap_us": g, "next_kernel": n} for g, n in longest[:12]]}
-
-
-def _host_summary(events: list[dict], calls: int, top: int = 15) -> list[dict]:
-    """The longest host-side events (dispatch, transfers, waits), summed over the traced calls."""
-    acc: dict[str, list[float]] = {}
-    for e in events:
-        acc.setdefault(e.get("name", "?")[:120], []).append(float(e["dur"]))
-    rows = sorted(acc.items(), key=lambda kv: -sum(kv[1]))[:top]
-    return [{"name": k, "ms_per_call": sum(v) / 1e3 / calls, "count_per_call": len(v) / calls} for k, v in rows]
-
-
-# ----------------------------------------------------------------------------------------- torch
 def _torch_head(torch, mcfg, video_dim: int, dtype, device):
     """A torch DiT-B motion head of the same shape (one embodiment slot gathered, K/V cached)."""
     nn = torch.nn

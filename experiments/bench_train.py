@@ -39,6 +39,7 @@ class BenchArgs:
     # the batches / auto_grow chain. Order them smallest-risk first: an out-of-memory point may take the
     # donated state with it and end the sweep.
     sweep: tuple[str, ...] = ()
+    trace_dir: str = ""  # with --run.sweep: trace two steps of each point here (busiest ops, idle gaps in the JSON)
 
 
 def parse_args(argv):
@@ -69,6 +70,17 @@ def _fmt_row(r: dict) -> str:
             f"{max(r['device_peak_gib']):.1f} / {r['device_capacity_gib']:.1f} | {r['compile_s']:.0f} |")
 
 
+def _print_point(r: dict) -> None:
+    """One sweep point as JSON (without the per-step times and the profile), then its busiest ops."""
+    print(json.dumps({k: v for k, v in r.items() if k not in ("step_times_s", "profile")}), flush=True)
+    prof = r.get("profile") or {}
+    for th in prof.get("threads", [])[:1]:
+        print(f"profile {prof['stage']}: lane {th['lane']} busy {th['busy_ms_per_call']:.1f} ms/step, "
+              f"{th['events_per_call']:.0f} kernels/step; idle {prof.get('gaps', {}).get('idle_ms_per_call')}")
+        for op in th["top_ops"][:20]:
+            print(f"| {op['ms_per_call']:9.2f} ms {op['count_per_call']:6.0f}x  {op['name'][:110]}")
+
+
 def main(argv=None) -> dict:
     argv = sys.argv[1:] if argv is None else list(argv)
     cfg, args = parse_args(argv)
@@ -86,8 +98,8 @@ def main(argv=None) -> dict:
     if args.sweep:
         results, errors = bench.bench_sweep(
             cfg, args.stage, parse_sweep(args.sweep), devices=jax.devices()[:1], steps=args.steps,
-            warmup=args.warmup, vae_flops=vae_flops,
-            on_result=lambda r: print(json.dumps({k: v for k, v in r.items() if k != "step_times_s"}), flush=True))
+            warmup=args.warmup, vae_flops=vae_flops, trace_dir=args.trace_dir or None,
+            on_result=_print_point)
     i = 0
     while i < len(tried):
         b = tried[i]

@@ -10,6 +10,7 @@ memory. Timings call ``block_until_ready`` on the outputs of every step.
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from typing import Any
 
@@ -51,7 +52,8 @@ def bench_step(cfg: configs.Config, stage: int, per_device_batch: int, *, device
 
 def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple[str, int]], *, devices=None, data: int = 1,
                 steps: int = 5, warmup: int = 2, vae_flops: float | None = None,
-                raise_errors: bool = False, on_result=None) -> tuple[list[dict[str, Any]], list[str]]:
+                raise_errors: bool = False, on_result=None,
+                trace_dir: str | None = None) -> tuple[list[dict[str, Any]], list[str]]:
     """Time the step at each ``(remat, per_device_batch)`` point with ONE initialised state.
 
     The state (params, optimizer state, EMA) does not depend on the remat policy or the batch, so it is
@@ -59,6 +61,8 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple[str, int]], 
     each step donates it and returns the next one. A point that fails (e.g. out of memory) is an entry
     in the returned error list and the sweep goes on (``raise_errors`` re-raises instead).
     ``device_peak_gib`` is the process-wide peak so far; ``compiled_*_gib`` is the point's own.
+    ``trace_dir``: also trace two steps of each point (``wam_jax.trace_summary``) into
+    ``trace_dir/REMAT_BATCH`` and add the summary (busiest ops, idle gaps) as ``result["profile"]``.
     """
     from wam_jax.train.loop import Trainer
 
@@ -78,7 +82,8 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple[str, int]], 
                 init_s = time.perf_counter() - t0
                 print(f"[bench] stage {stage} on {mesh.size} device(s): state initialised in {init_s:.0f}s",
                       flush=True)
-            r, state = _time_point(tr, pcfg, stage, b, mesh, state, devices, steps, warmup, vae_flops)
+            r, state = _time_point(tr, pcfg, stage, b, mesh, state, devices, steps, warmup, vae_flops,
+                                   None if trace_dir is None else os.path.join(trace_dir, f"{remat}_{b}"))
             r["init_s"] = init_s
             results.append(r)
             if on_result is not None:
@@ -103,8 +108,10 @@ def _table_spec(cfg: configs.Config) -> jax.ShapeDtypeStruct:
 
 
 def _time_point(tr, cfg: configs.Config, stage: int, per_device_batch: int, mesh, state, devices,
-                steps: int, warmup: int, vae_flops: float | None) -> tuple[dict[str, Any], Any]:
-    """Compile and time one point; returns (result, the state after the last step)."""
+                steps: int, warmup: int, vae_flops: float | None,
+                trace_dir: str | None = None) -> tuple[dict[str, Any], Any]:
+    """Compile and time one point (and trace it into ``trace_dir``); returns (result, the state after
+    the last step)."""
     from wam_jax.train.loop import example_batch, select_batch
 
     n = mesh.size
@@ -151,6 +158,19 @@ def _time_point(tr, cfg: configs.Config, stage: int, per_device_batch: int, mesh
         "device_peak_gib": [b / GiB for b in device_peak_bytes(mesh.devices.flat)],
         "device_capacity_gib": device_capacity_bytes(devices[0]) / GiB,
     }
+    if trace_dir is not None:
+        from wam_jax.trace_summary import profile_calls
+
+        held = {"state": state, "i": warmup + steps}
+
+        def one_step():  # the step donates its state: thread it through the traced calls
+            held["state"], out = compiled(held["state"], batch, jax.random.fold_in(rng, held["i"]), table)
+            held["i"] += 1
+            return out
+
+        result["profile"] = profile_calls((one_step, ()), f"step_{cfg.train.remat}_{per_device_batch}", trace_dir,
+                                          jax.block_until_ready, calls=2, hlo_text=compiled.as_text())
+        state = held["state"]
     return result, state
 
 
