@@ -30,9 +30,10 @@ in the compute dtype (no checkpoint, no host copy of 2B weights). Measured, each
   * ``policy`` (``--run.policy``, default on): ``Policy.infer`` (h2d / compute / d2h) and the loopback
     WebSocket round trip, through :func:`experiments.bench_policy.run_policy_bench` in the same process.
   * ``--run.policy-chunk-only``: build, compile and time ``chunk_policy`` alone (no other variant);
-  * ``--run.xla-flag-sets NAME=FLAGS ...``: run ``chunk_policy`` once per flag set, each in its own
-    process with ``XLA_FLAGS=FLAGS`` (XLA reads its flags once per process), and tabulate them
-    (``base=`` = no extra flags); the subprocesses use the preset named by ``--config``.
+  * ``--run.xla-flag-sets NAME=FLAGS[|ARGS] ...``: run ``chunk_policy`` once per flag set, each in its
+    own process with ``XLA_FLAGS=FLAGS`` (XLA reads its flags once per process) and the extra
+    command-line ``ARGS`` (e.g. ``--cfg.model.motion.attention xla``), and tabulate them (``base=`` = no
+    extra flags); the subprocesses use the preset named by ``--config``.
 Prints a table and writes JSON (median / p99 / mean ms, Hz, XLA FLOP counts, ratios) to ``--run.out``.
 """
 
@@ -518,12 +519,14 @@ def run(cfg, args: BenchArgs) -> dict:
         res["jax"] = {}
         bench_jax(cfg, args, res["jax"])
     except Exception as e:  # noqa: BLE001 - retry once with portable attention, and say so
-        if cfg.model.video.attention == "xla":
+        if cfg.model.video.attention == "xla" and cfg.model.motion.attention == "xla":
             raise
-        res["jax_error"] = f"attention={cfg.model.video.attention!r}: {type(e).__name__}: {str(e)[:1500]}"
+        res["jax_error"] = (f"attention video={cfg.model.video.attention!r} motion={cfg.model.motion.attention!r}: "
+                            f"{type(e).__name__}: {str(e)[:1500]}")
         print(res["jax_error"], flush=True)
         video = dataclasses.replace(cfg.model.video, attention="xla")
-        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, video=video))
+        motion = dataclasses.replace(cfg.model.motion, attention="xla")
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, video=video, motion=motion))
         res["jax"] = bench_jax(cfg, args)
         res["jax"]["attention_fallback"] = "xla"
     dump()
@@ -570,16 +573,18 @@ def run_flag_sets(preset: str, args: BenchArgs) -> dict:
                  "command": " ".join(sys.argv), "flag_sets": {}}
     tmp = tempfile.mkdtemp(prefix="xla_flag_sets_")
     for item in args.xla_flag_sets:
-        name, sep, flags = item.partition("=")
+        name, sep, rest = item.partition("=")
+        flags, _, extra = rest.partition("|")
         if not sep or not name:
-            raise ValueError(f"--run.xla-flag-sets entry {item!r} must be NAME=FLAGS (FLAGS may be empty)")
+            raise ValueError(f"--run.xla-flag-sets entry {item!r} must be NAME=FLAGS or NAME=FLAGS|ARGS "
+                             "(FLAGS may be empty; ARGS are extra command-line args, e.g. --cfg.model.motion.attention xla)")
         out = os.path.join(tmp, f"{name}.json")
         cmd = [sys.executable, "-m", "experiments.bench_infer", "--config", preset, "--run.policy-chunk-only",
                "--run.no-policy", "--run.no-torch-ref", "--run.iters", str(args.iters), "--run.warmup",
-               str(args.warmup), "--run.out", out]
+               str(args.warmup), "--run.out", out, *extra.split()]
         env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {flags}".strip()}
         _log(f"flag set {name!r}: XLA_FLAGS={env['XLA_FLAGS']!r}")
-        entry: dict = {"xla_flags": env["XLA_FLAGS"]}
+        entry: dict = {"xla_flags": env["XLA_FLAGS"], "extra_args": extra.strip()}
         t = time.perf_counter()
         try:
             p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=args.flag_set_timeout_s)
@@ -608,7 +613,8 @@ def run_flag_sets(preset: str, args: BenchArgs) -> dict:
         tm = e.get("timing") or {}
         failed = "" if e["rc"] == 0 else f"  (rc {e['rc']})"
         print(f"{name:<16}{tm.get('median_ms', float('nan')):>11.3f}{tm.get('p99_ms', float('nan')):>10.3f}"
-              f"{tm.get('hz', float('nan')):>9.1f}{e.get('compile_s') or float('nan'):>11.1f}  {e['xla_flags']}{failed}")
+              f"{tm.get('hz', float('nan')):>9.1f}{e.get('compile_s') or float('nan'):>11.1f}  {e['xla_flags']} "
+              f"{e['extra_args']}{failed}")
     return res
 
 

@@ -113,6 +113,9 @@ class MotionDiTConfig:
     noise_beta_alpha: float = 1.5
     noise_beta_beta: float = 1.0
     noise_s: float = 0.999
+    # SDPA kernel of the head's 16 attentions (wam_jax.nn.attention): auto = the fused cuDNN kernel on GPU
+    # with a bf16 compute dtype (one kernel instead of XLA's score GEMM / softmax / value GEMM), else xla
+    attention: Literal["xla", "cudnn", "auto"] = "auto"
 
 
 @dataclass(frozen=True)

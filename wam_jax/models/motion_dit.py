@@ -34,6 +34,7 @@ import jax.numpy as jnp
 from wam_jax import flow
 from wam_jax.configs import MotionDiTConfig
 from wam_jax.flow import time_bucket
+from wam_jax.nn.attention import attention, resolve_attention_impl
 
 Array = jax.Array
 Dtype = Any
@@ -141,6 +142,7 @@ class Attention(nn.Module):
     head_dim: int
     dropout: float
     dtype: Dtype
+    impl: str = "xla"  # "auto" | "xla" | "cudnn" (wam_jax.nn.attention.resolve_attention_impl)
 
     def setup(self):
         inner = self.num_heads * self.head_dim
@@ -170,7 +172,8 @@ class Attention(nn.Module):
             if n % k.shape[0]:
                 raise ValueError(f"query batch {n} is not a multiple of the key/value batch {k.shape[0]}")
             q = q.reshape((k.shape[0], -1) + q.shape[2:])
-        o = jax.nn.dot_product_attention(q, k.astype(q.dtype), v.astype(q.dtype))
+        impl = resolve_attention_impl(self.impl, q.dtype, self.head_dim)
+        o = attention(q, k.astype(q.dtype), v.astype(q.dtype), implementation=impl)
         o = o.reshape((n, -1) + o.shape[2:])
         o = self.to_out(o.reshape(o.shape[:-2] + (-1,)))
         return self.drop(o, deterministic=deterministic)
@@ -186,7 +189,7 @@ class MotionBlock(nn.Module):
     def setup(self):
         c = self.cfg
         self.norm1 = Linear(2 * c.width, ("embed", "adaln"), jnp.float32)  # (scale, shift) from SiLU(temb)
-        self.attn = Attention(c.num_heads, c.width // c.num_heads, c.dropout, self.dtype)
+        self.attn = Attention(c.num_heads, c.width // c.num_heads, c.dropout, self.dtype, c.attention)
         self.attn_drop = nn.Dropout(c.dropout if c.final_dropout else 0.0)
         hidden = int(c.mlp_ratio * c.width)
         self.ff_in = Linear(hidden, ("embed", "mlp"), self.dtype)
