@@ -3,6 +3,15 @@ upper board, then take the vegetable and squat to put it on the lower board.
 
 Memoryless: the phase is read from the world state (which item is already in place, what is held, where
 the hand is).
+
+Both items are taken from straight above with the jaws squared to the box (the pointing stays
+``wb.FWD_DOWN``, so the fingertips reach ~2.6 cm below the grasp site and the palm stays behind the box):
+the hand first rises above the item, waits there until it is within ``ALIGN_TOL`` horizontally, then
+comes down at most ``DESCEND_STEP`` per query. Coming in along the pointing direction (the former
+approach), a hand 3-5 cm off sideways put a fingertip on the carton's top edge and tipped it over (13 of
+20 resets). The item is then carried and placed by controlling the *item's* measured height (the site
+target is shifted by the item's offset from the site, so slip in the jaws is absorbed) and released once
+it rests on the board (placed by lowering until contact).
 """
 
 from __future__ import annotations
@@ -13,48 +22,86 @@ from envs.experts import wholebody as wb
 from envs.tasks.stock_shelves import DRINK_HALF, SHELF_HALF, VEG_HALF
 
 SIDE = "left"
-HAND = (0.40, 0.15)
-
+HAND = (0.40, 0.15)  # heading-frame offset of the item from the pelvis while picking
+HAND_PLACE = (0.50, 0.15)  # ... of the drop point while placing
 
 RAISE_XY = (0.22, 0.22)  # heading-frame hand waypoint behind the table's near edge (left hand)
 RETRACT_XY = (0.22, 0.25)  # heading-frame hand waypoint in front of the shelf unit after a release
-CLEAR_BOARD = 0.02  # the held item is carried this far above its drop height (clear of the board's front edge)
-CARRY_HEIGHT = 0.76  # pelvis height while carrying (the hand reaches the upper board's drop height)
-CARRY_XY = (0.22, -0.15)  # heading-frame hand position while walking (mirrored for the left hand)
+CARRY_HEIGHT = 0.77  # pelvis height while picking / carrying the drink (the hand reaches the upper board)
+# heading-frame hand position while walking (mirrored for the left hand): close in front of the body (at
+# 0.32 m reach the hand, turning from the side table, swept into the shelf unit's side wall)
+CARRY_XY = (0.27, -0.18)
+# proportional correction of ``reach`` near the goal: at 0.6 the hand held over the item limit-cycled
+# +-2-3 cm; at 0.3 it settles to ~1.5 cm in ~1.5 s
+BOOST = 0.3
+ALIGN_TOL = 0.015  # the hand comes down from the hover point once this close horizontally ...
+ALIGN_TOL_LOW = 0.035  # ... and, once below half the hover height, keeps descending while this close
+ENGAGED_WALK_TOL = 0.12  # the base re-walks only past this error once the hand is near the item
+DESCEND_STEP = 0.03  # per query
+DRINK_HOVER = 0.11  # hover above the grasp point: the carton's top is 6 cm above its centre, fingertips 2.6 below
+VEG_HOVER = 0.09
+DRINK_GRASP_DZ = -0.02  # grasp-site target relative to the drink's centre (lower = more clearance when placing)
+PLACE_CLEAR = 0.03  # the held item's bottom is carried this far above the board while moving over it
+PLACE_STEP = 0.03  # lowering onto the board: item target at most this far below its height, per query
+RESTING = 0.012  # release once the item's centre is within this of resting on the board
 
 
 def _raise(obs, pick, table_h, clear):
     """The hanging hand starts below the side table's top, under its near edge: reaching straight for the
     item drove it into the edge (it stalled ~20 cm short). First lift it, behind the edge, above the top."""
     wp = wb.point_in_heading(obs, RAISE_XY, table_h + clear)
-    q = wb.reach(obs, SIDE, wp, pick.height, pick.waist, wb.heading_dir(obs, *wb.FWD), jnp.asarray(wb.FINGERS_Y))
+    q = wb.reach(obs, SIDE, wp, pick.height, pick.waist, wb.heading_dir(obs, *wb.FWD), jnp.asarray(wb.FINGERS_Y),
+                 boost=BOOST)
     return wb.with_arm(pick, SIDE, q, 1.0)
 
 
-def _pick_place(obs, item, item_quat, place_pt, low_clear, raise_clear, hover=0.08):
-    held = wb.holding(obs, SIDE, item)
+def _pick(obs, item, item_quat, hover, grasp_dz, height):
     yaw_p = wb.facing(obs, item[:2], -0.35)
     yaw_item = 2.0 * jnp.arctan2(item_quat[3], item_quat[0])
-    # from above, fingers squared to the box (the default grasp): the side grasp of the session-3 capsule
-    # tipped it over, and a box pushed from above only presses down on the table
-    # close within 3.5 cm (4 cm in height): the open jaws clear a 5-6 cm box by 1.5-2 cm a side and the pads
-    # are 6 cm long, 3.6 cm tall; at the default 2.8 / 1.5 cm the hand (tracked to +-3-5 cm) went down and
-    # back up to the hover point again and again until a finger tipped the drink over
-    pick, _ = wb.grasp(obs, SIDE, item, wb.spot_for(item[:2], yaw_p, HAND), yaw_p,
-                       obj_yaw=yaw_item, close_at=0.035, close_z=0.04, hover=hover)
+    p = item + jnp.array([0.0, 0.0, grasp_dz])
+    pick, _ = wb.grasp(obs, SIDE, p, wb.spot_for(item[:2], yaw_p, HAND), yaw_p, obj_yaw=yaw_item, approach=0.0,
+                       close_at=0.025, close_z=0.03, hover=hover, boost=BOOST, align_tol=ALIGN_TOL,
+                       align_tol_low=ALIGN_TOL_LOW, engaged_walk_tol=ENGAGED_WALK_TOL, descend_step=DESCEND_STEP,
+                       rise_first=True, height=height)
     site = obs["privileged"][f"grasp_{SIDE}"]
     table_h = obs["privileged"]["table_height"]
     arrived = jnp.linalg.norm(pick.vx) + jnp.linalg.norm(pick.vy) + jnp.linalg.norm(pick.wz) < 1e-6
-    low = (site[2] < table_h + low_clear) & (jnp.linalg.norm(site[:2] - item[:2]) > 0.09)
-    pick = wb.select(arrived & low, _raise(obs, pick, table_h, raise_clear), pick)
-    # the item is carried above its drop height, over the board's front edge (carried lower it caught under
-    # the upper board's edge and stalled there)
-    z_carry = place_pt[2] + CLEAR_BOARD
-    # ... and close in front of the body (at the default 0.32 m reach the hand, turning from the side table,
-    # swept into the shelf unit's side wall and was held there)
-    place = wb.carry(obs, SIDE, place_pt, wb.spot_for(place_pt[:2], 0.0, HAND), 0.0, release_z=0.03,
-                     carry_z=z_carry, carry_xy=CARRY_XY, height=CARRY_HEIGHT)
-    return wb.select(held, place, pick)
+    low = (site[2] < table_h + 0.04) & (jnp.linalg.norm(site[:2] - item[:2]) > 0.09)
+    return wb.select(arrived & low, _raise(obs, pick, table_h, 0.1), pick)
+
+
+def _place(obs, item, shelf, place_xy, board_h, half, carry_z, height):
+    """Holding ``item``: lift it straight up to ``carry_z`` (item centre), walk to the shelf with the hand close
+    in front, bring the item in front of the board at its entry height (board + half + PLACE_CLEAR), over the
+    drop point, then lower it until it rests on the board and open."""
+    site = obs["privileged"][f"grasp_{SIDE}"]
+    off = site - item  # the site relative to the held item (absorbs slip in the jaws)
+    spot = wb.spot_for(place_xy, 0.0, HAND_PLACE)
+    vx, vy, wz, e_pos, e_yaw = wb.base_to(obs, spot, 0.0)
+    front = shelf[0] - SHELF_HALF[0]
+    in_shelf = site[0] > front - 0.03
+    arrived = jnp.where(in_shelf, e_pos < 0.15, (e_pos < 0.05) & (e_yaw < 0.15))
+    rest_z = board_h + half
+    entry_z = rest_z + PLACE_CLEAR
+    # item targets
+    lifting = ~arrived & (item[2] < carry_z - 0.03)
+    hold = wb.point_in_heading(obs, CARRY_XY if SIDE == "right" else (CARRY_XY[0], -CARRY_XY[1]), carry_z)
+    tgt = jnp.where(lifting, jnp.stack([item[0], item[1], carry_z + 0.03]), hold)
+    at_entry_z = (item[2] > entry_z - 0.012) & (item[2] < entry_z + 0.03)
+    entry = jnp.stack([front - 0.04, place_xy[1], entry_z])
+    over = jnp.stack([place_xy[0], place_xy[1], entry_z])
+    over_xy = jnp.linalg.norm(item[:2] - place_xy) < 0.03
+    lower = jnp.stack([place_xy[0], place_xy[1], jnp.maximum(rest_z - 0.02, item[2] - PLACE_STEP)])
+    t_arr = jnp.where(in_shelf | at_entry_z, jnp.where(over_xy & in_shelf, lower, over), entry)
+    tgt = jnp.where(arrived, t_arr, tgt)
+    site_tgt = tgt + off
+    h = jnp.asarray(height, jnp.float32) if height is not None else wb.height_for(site_tgt[2])
+    q = wb.reach(obs, SIDE, site_tgt, h, jnp.zeros(3), wb.heading_dir(obs, *wb.FWD_DOWN), jnp.asarray(wb.FINGERS_Y),
+                 boost=BOOST)
+    release = arrived & in_shelf & (item[2] < rest_z + RESTING) & (jnp.linalg.norm(item[:2] - place_xy) < 0.06)
+    moving = ~arrived & ~lifting
+    base = wb.standing(jnp.where(moving, vx, 0.0), jnp.where(moving, vy, 0.0), jnp.where(moving, wz, 0.0), h)
+    return wb.with_arm(base, SIDE, q, jnp.where(release, 1.0, 0.0))
 
 
 def _retract(obs, plan, shelf):
@@ -62,9 +109,9 @@ def _retract(obs, plan, shelf):
     unit's side wall. Pull it back out (standing still) first."""
     site = obs["privileged"][f"grasp_{SIDE}"]
     inside = site[0] > shelf[0] - SHELF_HALF[0] - 0.04
-    wp = wb.point_in_heading(obs, RETRACT_XY, site[2])
+    wp = wb.point_in_heading(obs, RETRACT_XY, site[2] + 0.02)
     q = wb.reach(obs, SIDE, wp, plan.height, jnp.zeros(3), wb.heading_dir(obs, *wb.FWD), jnp.asarray(wb.FINGERS_Y))
-    stand = wb.with_arm(wb.standing(0.0, 0.0, 0.0), SIDE, q, 1.0)
+    stand = wb.with_arm(wb.standing(0.0, 0.0, 0.0, plan.height), SIDE, q, 1.0)
     return wb.select(inside, stand, plan)
 
 
@@ -72,19 +119,22 @@ def plan(obs) -> wb.Plan:
     """The whole-body targets of one query (a pure function of the observation)."""
     pr = obs["privileged"]
     shelf = pr["shelf_pos"]
-    # grasp-site drop points: the items hang ~2 cm below the site (they slide down the closed pads)
-    drink_pt = jnp.stack([shelf[0] - 0.04, shelf[1] + 0.12, pr["upper_height"] + DRINK_HALF + 0.05])
-    veg_pt = jnp.stack([shelf[0] - 0.04, shelf[1] + 0.12, pr["lower_height"] + VEG_HALF[2] + 0.04])
-    # the hand comes in 15 cm above the drink's pre-grasp point (at the default 8 cm, 6 cm above the 12 cm
-    # tall carton's top, it swept into the carton and tipped it over: 6 of 10 traced resets; raising it above
-    # the carton's top behind the table's edge first is not tracked: the tucked pose stays ~5 cm low)
-    drink = _pick_place(obs, pr["drink_pos"], pr["drink_quat"], drink_pt, low_clear=0.05,
-                        raise_clear=0.08, hover=0.15)
-    # (coming from the shelf, turned ~50 deg, the tucked raise pose is tracked ~5 cm low: with the 5 cm "low"
-    # margin the hand hovered just under it and never left the raise, so 2 cm there)
-    veg = _retract(obs, _pick_place(obs, pr["veg_pos"], pr["veg_quat"], veg_pt, low_clear=0.02, raise_clear=0.12),
-                   shelf)
-    return wb.select(pr["drink_ok"], veg, drink)
+    table_h = pr["table_height"]
+    drink, veg = pr["drink_pos"], pr["veg_pos"]
+    place_xy = jnp.stack([shelf[0] - 0.04, shelf[1] + 0.12])
+    # the drink is carried with its bottom above the upper board's front edge
+    drink_plan = wb.select(
+        wb.holding(obs, SIDE, drink),
+        _place(obs, drink, shelf, place_xy, pr["upper_height"], DRINK_HALF,
+               pr["upper_height"] + DRINK_HALF + PLACE_CLEAR, CARRY_HEIGHT),
+        _pick(obs, drink, pr["drink_quat"], DRINK_HOVER, DRINK_GRASP_DZ, CARRY_HEIGHT))
+    # the vegetable: lifted clear of the table, then the robot squats in front of the lower board
+    veg_plan = wb.select(
+        wb.holding(obs, SIDE, veg),
+        _place(obs, veg, shelf, place_xy, pr["lower_height"], VEG_HALF[2], table_h + VEG_HALF[2] + 0.06, None),
+        _pick(obs, veg, pr["veg_quat"], VEG_HOVER, 0.0, None))
+    veg_plan = _retract(obs, veg_plan, shelf)
+    return wb.select(pr["drink_ok"], veg_plan, drink_plan)
 
 
 policy = wb.token_policy(plan)  # (params, obs, rng) -> (16, 66) motion tokens + grippers

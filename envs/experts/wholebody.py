@@ -299,12 +299,27 @@ def with_arm(plan: Plan, side: str, q, grip):
 
 def grasp(obs, side: str, p_obj, spot_xy, spot_yaw, *, point=FWD_DOWN, approach=0.07, close_at=0.028,
           waist_pitch=0.2, walk_tol=0.05, height=None, lift=0.0, hover=0.08, hold_height=False,
-          measured_waist=False, close_z=0.015, obj_yaw=None, hold_above=0.02, boost=0.6):
+          measured_waist=False, close_z=0.015, obj_yaw=None, hold_above=0.02, boost=0.6, align_tol=0.05,
+          align_tol_low=None, engaged_walk_tol=None, descend_step=None, rise_first=False):
     """Walk to ``spot`` (pelvis xy, yaw), then squat / reach to ``p_obj`` from ``approach`` m behind along the
     pointing direction and close the gripper when the grasp site is within ``close_at``. ``boost``: the
-    proportional correction of ``reach`` (lower = less swing across a small object while closing in)."""
+    proportional correction of ``reach`` (lower = less swing across a small object while closing in; at 0.6
+    the hand held over a target limit-cycles +-2-3 cm, at <= 0.3 it settles to ~1.5 cm).
+
+    ``align_tol``: the hand comes down from ``hover`` only once it is this close (horizontally) to the
+    pre-grasp point; with ``align_tol_low`` a hand already below half the hover height keeps descending
+    while within that (looser) distance (a hysteresis: no bobbing between the two targets).
+    ``engaged_walk_tol``: once the hand is within 15 cm of the object the base re-walks only past this
+    position error (and 0.3 rad): a small pelvis drift otherwise switched to the walking plan, whose arms are
+    at rest, and the reaching hand dropped ~25 cm. ``descend_step``: once aligned, the target's height is at
+    most this far below the hand's (a slow descent, no overshoot across the object). ``rise_first``: a hand
+    below the hover height and off the object first rises straight up to it (moving over diagonally, the
+    fingertips swept into a tall object's top)."""
     vx, vy, wz, e_pos, e_yaw = base_to(obs, spot_xy, spot_yaw)
     walking = (e_pos > walk_tol) | (e_yaw > 0.15)
+    if engaged_walk_tol is not None:
+        engaged = jnp.linalg.norm(obs["privileged"][f"grasp_{side}"] - p_obj) < 0.15
+        walking = jnp.where(engaged, (e_pos > engaged_walk_tol) | (e_yaw > 0.3), walking)
     pt = heading_dir(obs, *point)
     fy = jnp.asarray(FINGERS_Y)
     if obj_yaw is not None:
@@ -320,8 +335,17 @@ def grasp(obs, side: str, p_obj, spot_xy, spot_yaw, *, point=FWD_DOWN, approach=
     dist = jnp.linalg.norm(site - p_obj)
     tgt = jnp.where((jnp.linalg.norm(site - pre) < 0.03) | (dist < approach - 0.01), p_obj, pre)
     # come in from above: until the hand is over the pre-grasp point, aim ``hover`` m higher
-    far = (jnp.linalg.norm(site[:2] - pre[:2]) > 0.05) & (dist > approach - 0.01)
+    off = jnp.linalg.norm(site[:2] - pre[:2])
+    far = off > align_tol
+    if align_tol_low is not None:
+        far = jnp.where(site[2] < pre[2] + hover / 2, off > align_tol_low, far)
+    far = far & (dist > approach - 0.01)
+    if descend_step is not None:
+        tgt = tgt.at[2].set(jnp.maximum(tgt[2], site[2] - descend_step))
     tgt = jnp.where(far, pre + jnp.array([0.0, 0.0, hover]), tgt)
+    if rise_first:
+        rise = far & (site[2] < pre[2] + hover - 0.03) & (off > 0.04)
+        tgt = jnp.where(rise, jnp.stack([site[0], site[1], pre[2] + hover]), tgt)
     tgt = tgt + jnp.array([0.0, 0.0, lift])
     # the squat depth follows the object, not the moving target (no bobbing while approaching)
     h = height_for(p_obj[2] + lift) if height is None else jnp.asarray(height, jnp.float32)

@@ -6,8 +6,8 @@ carton, standing) and a vegetable (a green box). The robot puts the drink on the
 (standing, waist twist) and then squats to put the vegetable on the lower board.
 
 Reset randomises the shelf and table positions and where the two items stand on the table.
-Success: the drink rests on the upper board AND the vegetable rests on the lower board (centre inside
-the board's footprint, just above its surface).
+Success: the drink stands upright on the upper board AND the vegetable rests on the lower board (centre
+inside the board's footprint, just above its surface).
 """
 
 from __future__ import annotations
@@ -19,7 +19,12 @@ from envs.tasks import props
 from envs.tasks.base import Task, body_id, free_qpos_adr, mocap_id, register_task
 
 SHELF_HALF = (0.15, 0.32)  # board half extents
-UPPER_H = 0.82
+# Upper board at 0.76 m (was 0.82): the carton (12 cm tall) must be carried with its bottom above the board's
+# front edge; with the arm kept inside the motion tokenizer's joint range the grasp site cannot be held
+# much above the pelvis (IK 3-5 cm short at 0.14 m above it, 0.3 m ahead), so at 0.82 the carton's bottom
+# caught the front edge and it landed on its side (13 of 20 on the board, 0 upright); at 0.76, 11 of 20
+# stood upright. Still a board above the robot's hips, 26 cm above the lower one (a squat for that one).
+UPPER_H = 0.76
 LOWER_H = 0.50
 SHELF_TOP = 1.15
 # The drink is a carton (a box, 5 x 5 x 12 cm): the session-3 capsule "can" stood on its hemispherical end,
@@ -86,7 +91,11 @@ class StockShelves(Task):
         return props.inside(p, (SHELF_HALF[0] - 0.01, SHELF_HALF[1] - 0.01), (board_h, board_h + lift))
 
     def drink_ok(self, data):
-        return self._on_board(data, self.drink_body, UPPER_H, 0.12)
+        # standing: the carton's axis within ~25 deg of vertical (a carton lying on its side on the board does
+        # not count as stocked)
+        q = jnp.asarray(data.xquat[self.drink_body])
+        upright = 1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2) > 0.9
+        return self._on_board(data, self.drink_body, UPPER_H, 0.12) & upright
 
     def veg_ok(self, data):
         return self._on_board(data, self.veg_body, LOWER_H, 0.08)
