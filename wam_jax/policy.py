@@ -381,9 +381,10 @@ class Policy:
         """Run prepared observations as ONE device call (padded to a power of two); blocks until the
         results are on the host. Returns one output dict per item (see :meth:`infer`).
 
-        ``policy_timing``: ``infer_ms`` the whole call; ``h2d_ms`` issuing the input copy (the request's
-        arrays and key packed into one buffer, ``request_layout``; asynchronous, it overlaps the dispatch); ``compute_ms`` from dispatch until the device result is
-        ready (includes waiting for the inputs); ``d2h_ms`` the result to host numpy (its copy is
+        ``policy_timing``: ``infer_ms`` the whole call; ``h2d_ms`` packing the request's arrays and key
+        into one buffer (``request_layout``) and issuing its copy (asynchronous: it overlaps the
+        dispatch); ``compute_ms`` from dispatch until the device result is ready (includes waiting for
+        the input); ``d2h_ms`` the result to host numpy (its copy is
         started as soon as the result exists).
         """
         n = len(items)
