@@ -5,7 +5,7 @@ Memoryless: the phase is read from the world state (which item is already in pla
 the hand is).
 
 Both items are taken from straight above with the jaws squared to the box (the pointing stays
-``wb.FWD_DOWN``, so the fingertips reach ~2.6 cm below the grasp site and the palm stays behind the box):
+``POINT``, so the fingertips reach ~2.5 cm below the grasp site and the palm stays behind the box):
 the hand first rises above the item, waits there until it is within ``ALIGN_TOL`` horizontally, then
 comes down at most ``DESCEND_STEP`` per query. Coming in along the pointing direction (the former
 approach), a hand 3-5 cm off sideways put a fingertip on the carton's top edge and tipped it over (13 of
@@ -23,7 +23,7 @@ from envs.tasks.stock_shelves import DRINK_HALF, SHELF_HALF, VEG_HALF
 
 SIDE = "left"
 HAND = (0.40, 0.15)  # heading-frame offset of the item from the pelvis while picking
-HAND_PLACE = (0.50, 0.15)  # ... of the drop point while placing
+HAND_PLACE = (0.48, 0.15)  # ... of the drop point while placing
 
 RAISE_XY = (0.22, 0.22)  # heading-frame hand waypoint behind the table's near edge (left hand)
 RETRACT_XY = (0.22, 0.25)  # heading-frame hand waypoint in front of the shelf unit after a release
@@ -31,18 +31,30 @@ CARRY_HEIGHT = 0.77  # pelvis height while picking / carrying the drink (the han
 # heading-frame hand position while walking (mirrored for the left hand): close in front of the body (at
 # 0.32 m reach the hand, turning from the side table, swept into the shelf unit's side wall)
 CARRY_XY = (0.27, -0.18)
+# gripper pointing (heading frame) while picking, carrying and placing: 27 deg below the horizontal. At
+# wb.FWD_DOWN (37 deg) the wrist pitch sat at the tokenizer range's limit for the hand high in front and the
+# carried carton stayed 3-5 cm below the upper board's height; the palm still stays behind the box
+POINT = (0.9, 0.0, -0.45)
 # proportional correction of ``reach`` near the goal: at 0.6 the hand held over the item limit-cycled
-# +-2-3 cm; at 0.3 it settles to ~1.5 cm in ~1.5 s
+# +-2-3 cm; at 0.3 it settles to ~1.5 cm in ~1.5 s (placing without it, the carton stayed too low)
 BOOST = 0.3
-ALIGN_TOL = 0.015  # the hand comes down from the hover point once this close horizontally ...
-ALIGN_TOL_LOW = 0.035  # ... and, once below half the hover height, keeps descending while this close
+PLACE_BOOST = 0.3
+# the hand comes down from the hover point once this close horizontally, and, once below half the hover
+# height, keeps descending while within the second value; the vegetable (a cube, 3 cm clearance a side)
+# does not tip like the tall carton: looser there, and it closes from further off (it waited ~1 s at 2.8 cm)
+DRINK_ALIGN = (0.015, 0.035)
+VEG_ALIGN = (0.03, 0.045)
+VEG_CLOSE_AT = 0.035
 ENGAGED_WALK_TOL = 0.12  # the base re-walks only past this error once the hand is near the item
 DESCEND_STEP = 0.03  # per query
-DRINK_HOVER = 0.11  # hover above the grasp point: the carton's top is 6 cm above its centre, fingertips 2.6 below
+PLACE_IN = 0.09  # drop point behind the board's centre (6 cm inside its front edge)
+HOVER_STEP = 0.06  # per query, moving over to the hover point
+DRINK_HOVER = 0.14  # hover above the grasp point (2 cm under the carton's centre; its top 6 cm above, fingertips 2.6 below the site)
 VEG_HOVER = 0.09
 DRINK_GRASP_DZ = -0.02  # grasp-site target relative to the drink's centre (lower = more clearance when placing)
 PLACE_CLEAR = 0.03  # the held item's bottom is carried this far above the board while moving over it
 PLACE_STEP = 0.03  # lowering onto the board: item target at most this far below its height, per query
+RETRACT_ABOVE = 0.09  # the open hand rises this far above the placed carton's centre before pulling out
 RESTING = 0.012  # release once the item's centre is within this of resting on the board
 
 
@@ -55,19 +67,22 @@ def _raise(obs, pick, table_h, clear):
     return wb.with_arm(pick, SIDE, q, 1.0)
 
 
-def _pick(obs, item, item_quat, hover, grasp_dz, height):
+def _pick(obs, item, item_quat, hover, grasp_dz, height, align_tol=0.015, align_tol_low=0.035, close_at=0.025):
     yaw_p = wb.facing(obs, item[:2], -0.35)
     yaw_item = 2.0 * jnp.arctan2(item_quat[3], item_quat[0])
     p = item + jnp.array([0.0, 0.0, grasp_dz])
     pick, _ = wb.grasp(obs, SIDE, p, wb.spot_for(item[:2], yaw_p, HAND), yaw_p, obj_yaw=yaw_item, approach=0.0,
-                       close_at=0.025, close_z=0.03, hover=hover, boost=BOOST, align_tol=ALIGN_TOL,
-                       align_tol_low=ALIGN_TOL_LOW, engaged_walk_tol=ENGAGED_WALK_TOL, descend_step=DESCEND_STEP,
-                       rise_first=True, height=height)
+                       close_at=close_at, close_z=0.03, hover=hover, boost=BOOST, align_tol=align_tol,
+                       align_tol_low=align_tol_low, engaged_walk_tol=ENGAGED_WALK_TOL, descend_step=DESCEND_STEP,
+                       rise_first=True, hover_step=HOVER_STEP, height=height, point=POINT)
     site = obs["privileged"][f"grasp_{SIDE}"]
     table_h = obs["privileged"]["table_height"]
     arrived = jnp.linalg.norm(pick.vx) + jnp.linalg.norm(pick.vy) + jnp.linalg.norm(pick.wz) < 1e-6
     low = (site[2] < table_h + 0.04) & (jnp.linalg.norm(site[:2] - item[:2]) > 0.09)
-    return wb.select(arrived & low, _raise(obs, pick, table_h, 0.1), pick)
+    # walking with the hand already above the table (coming back from the shelf), it stays up (lowered to the
+    # rest pose it then had to come up again behind the table's edge: ~1 s)
+    up = ~arrived & (site[2] > table_h + 0.02)
+    return wb.select((arrived & low) | up, _raise(obs, pick, table_h, 0.1), pick)
 
 
 def _place(obs, item, shelf, place_xy, board_h, half, carry_z, height):
@@ -96,20 +111,26 @@ def _place(obs, item, shelf, place_xy, board_h, half, carry_z, height):
     tgt = jnp.where(arrived, t_arr, tgt)
     site_tgt = tgt + off
     h = jnp.asarray(height, jnp.float32) if height is not None else wb.height_for(site_tgt[2])
-    q = wb.reach(obs, SIDE, site_tgt, h, jnp.zeros(3), wb.heading_dir(obs, *wb.FWD_DOWN), jnp.asarray(wb.FINGERS_Y),
-                 boost=BOOST)
+    # no proportional boost while holding: with it the hand limit-cycled +-4 cm in height at the board's edge
+    q = wb.reach(obs, SIDE, site_tgt, h, jnp.zeros(3), wb.heading_dir(obs, *POINT), jnp.asarray(wb.FINGERS_Y),
+                 boost=PLACE_BOOST)
     release = arrived & in_shelf & (item[2] < rest_z + RESTING) & (jnp.linalg.norm(item[:2] - place_xy) < 0.06)
     moving = ~arrived & ~lifting
     base = wb.standing(jnp.where(moving, vx, 0.0), jnp.where(moving, vy, 0.0), jnp.where(moving, wz, 0.0), h)
     return wb.with_arm(base, SIDE, q, jnp.where(release, 1.0, 0.0))
 
 
-def _retract(obs, plan, shelf):
+def _retract(obs, plan, shelf, placed):
     """After a release inside the shelf unit the hand stays there; turning to the side table it caught on the
-    unit's side wall. Pull it back out (standing still) first."""
+    unit's side wall. Pull it back out (standing still) first; the open jaws still straddle the item just
+    placed, so they first rise straight up clear of its top (pulled back at once, a finger knocked the
+    standing carton over)."""
     site = obs["privileged"][f"grasp_{SIDE}"]
-    inside = site[0] > shelf[0] - SHELF_HALF[0] - 0.04
-    wp = wb.point_in_heading(obs, RETRACT_XY, site[2] + 0.02)
+    # (within the unit's width too: the hand over the side table's far part is past the unit's front in x)
+    inside = (site[0] > shelf[0] - SHELF_HALF[0] - 0.04) & (jnp.abs(site[1] - shelf[1]) < SHELF_HALF[1] + 0.04)
+    over_item = (jnp.linalg.norm(site[:2] - placed[:2]) < 0.07) & (site[2] < placed[2] + RETRACT_ABOVE)
+    wp = jnp.where(over_item, jnp.stack([site[0], site[1], placed[2] + RETRACT_ABOVE + 0.03]),
+                   wb.point_in_heading(obs, RETRACT_XY, site[2] + 0.02))
     q = wb.reach(obs, SIDE, wp, plan.height, jnp.zeros(3), wb.heading_dir(obs, *wb.FWD), jnp.asarray(wb.FINGERS_Y))
     stand = wb.with_arm(wb.standing(0.0, 0.0, 0.0, plan.height), SIDE, q, 1.0)
     return wb.select(inside, stand, plan)
@@ -121,20 +142,25 @@ def plan(obs) -> wb.Plan:
     shelf = pr["shelf_pos"]
     table_h = pr["table_height"]
     drink, veg = pr["drink_pos"], pr["veg_pos"]
-    place_xy = jnp.stack([shelf[0] - 0.04, shelf[1] + 0.12])
+    place_xy = jnp.stack([shelf[0] - PLACE_IN, shelf[1] + 0.12])
     # the drink is carried with its bottom above the upper board's front edge
     drink_plan = wb.select(
         wb.holding(obs, SIDE, drink),
         _place(obs, drink, shelf, place_xy, pr["upper_height"], DRINK_HALF,
                pr["upper_height"] + DRINK_HALF + PLACE_CLEAR, CARRY_HEIGHT),
-        _pick(obs, drink, pr["drink_quat"], DRINK_HOVER, DRINK_GRASP_DZ, CARRY_HEIGHT))
+        _pick(obs, drink, pr["drink_quat"], DRINK_HOVER, DRINK_GRASP_DZ, CARRY_HEIGHT, *DRINK_ALIGN))
     # the vegetable: lifted clear of the table, then the robot squats in front of the lower board
     veg_plan = wb.select(
         wb.holding(obs, SIDE, veg),
         _place(obs, veg, shelf, place_xy, pr["lower_height"], VEG_HALF[2], table_h + VEG_HALF[2] + 0.06, None),
-        _pick(obs, veg, pr["veg_quat"], VEG_HOVER, 0.0, None))
-    veg_plan = _retract(obs, veg_plan, shelf)
-    return wb.select(pr["drink_ok"], veg_plan, drink_plan)
+        _pick(obs, veg, pr["veg_quat"], VEG_HOVER, 0.0, None, *VEG_ALIGN, close_at=VEG_CLOSE_AT))
+    veg_plan = _retract(obs, veg_plan, shelf, drink)
+    # the phase: the drink is on the upper board (by position, not yet upright: just released it may tilt
+    # past the predicate's 25 deg for a moment, and the drink plan then went for it again and knocked it over)
+    d = drink - shelf
+    placed = (jnp.abs(d[0]) < SHELF_HALF[0]) & (jnp.abs(d[1]) < SHELF_HALF[1]) & (
+        drink[2] > pr["upper_height"]) & (drink[2] < pr["upper_height"] + 0.12) & ~wb.holding(obs, SIDE, drink)
+    return wb.select(placed, veg_plan, drink_plan)
 
 
 policy = wb.token_policy(plan)  # (params, obs, rng) -> (16, 66) motion tokens + grippers

@@ -300,7 +300,7 @@ def with_arm(plan: Plan, side: str, q, grip):
 def grasp(obs, side: str, p_obj, spot_xy, spot_yaw, *, point=FWD_DOWN, approach=0.07, close_at=0.028,
           waist_pitch=0.2, walk_tol=0.05, height=None, lift=0.0, hover=0.08, hold_height=False,
           measured_waist=False, close_z=0.015, obj_yaw=None, hold_above=0.02, boost=0.6, align_tol=0.05,
-          align_tol_low=None, engaged_walk_tol=None, descend_step=None, rise_first=False):
+          align_tol_low=None, engaged_walk_tol=None, descend_step=None, rise_first=False, hover_step=None):
     """Walk to ``spot`` (pelvis xy, yaw), then squat / reach to ``p_obj`` from ``approach`` m behind along the
     pointing direction and close the gripper when the grasp site is within ``close_at``. ``boost``: the
     proportional correction of ``reach`` (lower = less swing across a small object while closing in; at 0.6
@@ -314,7 +314,8 @@ def grasp(obs, side: str, p_obj, spot_xy, spot_yaw, *, point=FWD_DOWN, approach=
     at rest, and the reaching hand dropped ~25 cm. ``descend_step``: once aligned, the target's height is at
     most this far below the hand's (a slow descent, no overshoot across the object). ``rise_first``: a hand
     below the hover height and off the object first rises straight up to it (moving over diagonally, the
-    fingertips swept into a tall object's top)."""
+    fingertips swept into a tall object's top). ``hover_step``: moving over to the hover point, the target is at
+    most this far from the hand horizontally (a fast swing overshot the object by ~7 cm)."""
     vx, vy, wz, e_pos, e_yaw = base_to(obs, spot_xy, spot_yaw)
     walking = (e_pos > walk_tol) | (e_yaw > 0.15)
     if engaged_walk_tol is not None:
@@ -342,7 +343,11 @@ def grasp(obs, side: str, p_obj, spot_xy, spot_yaw, *, point=FWD_DOWN, approach=
     far = far & (dist > approach - 0.01)
     if descend_step is not None:
         tgt = tgt.at[2].set(jnp.maximum(tgt[2], site[2] - descend_step))
-    tgt = jnp.where(far, pre + jnp.array([0.0, 0.0, hover]), tgt)
+    h_pt = pre + jnp.array([0.0, 0.0, hover])
+    if hover_step is not None:
+        d = h_pt[:2] - site[:2]
+        h_pt = h_pt.at[:2].set(site[:2] + d * jnp.minimum(1.0, hover_step / jnp.maximum(jnp.linalg.norm(d), 1e-6)))
+    tgt = jnp.where(far, h_pt, tgt)
     if rise_first:
         rise = far & (site[2] < pre[2] + hover - 0.03) & (off > 0.04)
         tgt = jnp.where(rise, jnp.stack([site[0], site[1], pre[2] + hover]), tgt)
