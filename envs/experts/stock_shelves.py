@@ -95,15 +95,19 @@ def _place(obs, item, shelf, place_xy, board_h, half, carry_z, height):
     vx, vy, wz, e_pos, e_yaw = wb.base_to(obs, spot, 0.0)
     front = shelf[0] - SHELF_HALF[0]
     in_shelf = site[0] > front - 0.03
-    arrived = jnp.where(in_shelf, e_pos < 0.15, (e_pos < 0.05) & (e_yaw < 0.15))
     rest_z = board_h + half
     entry_z = rest_z + PLACE_CLEAR
+    entry = jnp.stack([front - 0.04, place_xy[1], entry_z])
+    # (a hysteresis: with the item in the shelf or near the entry point the base counts as arrived up to 12 cm
+    # off; at the plain 5 cm the standing pelvis's sway flipped the target between the entry and the carry
+    # pose, the hand swung 17 cm sideways and the carton slipped out of the jaws)
+    engaged = in_shelf | (jnp.linalg.norm(item[:2] - entry[:2]) < 0.10)
+    arrived = jnp.where(engaged, (e_pos < 0.12) & (e_yaw < 0.3), (e_pos < 0.05) & (e_yaw < 0.15))
     # item targets
     lifting = ~arrived & (item[2] < carry_z - 0.03)
     hold = wb.point_in_heading(obs, CARRY_XY if SIDE == "right" else (CARRY_XY[0], -CARRY_XY[1]), carry_z)
     tgt = jnp.where(lifting, jnp.stack([item[0], item[1], carry_z + 0.03]), hold)
     at_entry_z = (item[2] > entry_z - 0.012) & (item[2] < entry_z + 0.03)
-    entry = jnp.stack([front - 0.04, place_xy[1], entry_z])
     over = jnp.stack([place_xy[0], place_xy[1], entry_z])
     over_xy = jnp.linalg.norm(item[:2] - place_xy) < 0.03
     lower = jnp.stack([place_xy[0], place_xy[1], jnp.maximum(rest_z - 0.02, item[2] - PLACE_STEP)])
@@ -129,7 +133,10 @@ def _retract(obs, plan, shelf, placed):
     # (within the unit's width too: the hand over the side table's far part is past the unit's front in x)
     inside = (site[0] > shelf[0] - SHELF_HALF[0] - 0.04) & (jnp.abs(site[1] - shelf[1]) < SHELF_HALF[1] + 0.04)
     over_item = (jnp.linalg.norm(site[:2] - placed[:2]) < 0.07) & (site[2] < placed[2] + RETRACT_ABOVE)
-    wp = jnp.where(over_item, jnp.stack([site[0], site[1], placed[2] + RETRACT_ABOVE + 0.03]),
+    # (slowly, <= 4 cm a query, the jaws centred on the carton: rising in one go the hand swayed 5 cm sideways
+    # and a finger dragged the carton over)
+    wp = jnp.where(over_item, jnp.stack([site[0], placed[1], jnp.minimum(site[2] + 0.04,
+                                                                         placed[2] + RETRACT_ABOVE + 0.03)]),
                    wb.point_in_heading(obs, RETRACT_XY, site[2] + 0.02))
     q = wb.reach(obs, SIDE, wp, plan.height, jnp.zeros(3), wb.heading_dir(obs, *wb.FWD), jnp.asarray(wb.FINGERS_Y))
     stand = wb.with_arm(wb.standing(0.0, 0.0, 0.0, plan.height), SIDE, q, 1.0)
@@ -154,7 +161,7 @@ def plan(obs) -> wb.Plan:
         wb.holding(obs, SIDE, veg),
         _place(obs, veg, shelf, place_xy, pr["lower_height"], VEG_HALF[2], table_h + VEG_HALF[2] + 0.06, None),
         _pick(obs, veg, pr["veg_quat"], VEG_HOVER, 0.0, None, *VEG_ALIGN, close_at=VEG_CLOSE_AT))
-    veg_plan = _retract(obs, veg_plan, shelf, drink)
+    veg_plan = wb.select(wb.holding(obs, SIDE, veg), veg_plan, _retract(obs, veg_plan, shelf, drink))
     # the phase: the drink is on the upper board (by position, not yet upright: just released it may tilt
     # past the predicate's 25 deg for a moment, and the drink plan then went for it again and knocked it over)
     d = drink - shelf
