@@ -45,16 +45,18 @@ PLACE_BOOST = 0.3
 DRINK_ALIGN = (0.015, 0.035)
 VEG_ALIGN = (0.03, 0.045)
 VEG_CLOSE_AT = 0.035
+VEG_BOOST = BOOST
 ENGAGED_WALK_TOL = 0.12  # the base re-walks only past this error once the hand is near the item
 DESCEND_STEP = 0.03  # per query
 PLACE_IN = 0.09  # drop point behind the board's centre (6 cm inside its front edge)
+PLACE_LEFT = 0.20  # ... and left of its centre (toward the side table: a shorter walk; 6 cm from the side wall)
 HOVER_STEP = 0.06  # per query, moving over to the hover point
 DRINK_HOVER = 0.14  # hover above the grasp point (2 cm under the carton's centre; its top 6 cm above, fingertips 2.6 below the site)
 VEG_HOVER = 0.09
 DRINK_GRASP_DZ = -0.02  # grasp-site target relative to the drink's centre (lower = more clearance when placing)
 PLACE_CLEAR = 0.03  # the held item's bottom is carried this far above the board while moving over it
 PLACE_STEP = 0.03  # lowering onto the board: item target at most this far below its height, per query
-RETRACT_ABOVE = 0.09  # the open hand rises this far above the placed carton's centre before pulling out
+RETRACT_ABOVE = 0.12  # the open hand rises this far above the placed carton's centre before pulling out
 RESTING = 0.012  # release once the item's centre is within this of resting on the board
 
 
@@ -67,12 +69,13 @@ def _raise(obs, pick, table_h, clear):
     return wb.with_arm(pick, SIDE, q, 1.0)
 
 
-def _pick(obs, item, item_quat, hover, grasp_dz, height, align_tol=0.015, align_tol_low=0.035, close_at=0.025):
+def _pick(obs, item, item_quat, hover, grasp_dz, height, align_tol=0.015, align_tol_low=0.035, close_at=0.025,
+          boost=BOOST):
     yaw_p = wb.facing(obs, item[:2], -0.35)
     yaw_item = 2.0 * jnp.arctan2(item_quat[3], item_quat[0])
     p = item + jnp.array([0.0, 0.0, grasp_dz])
     pick, _ = wb.grasp(obs, SIDE, p, wb.spot_for(item[:2], yaw_p, HAND), yaw_p, obj_yaw=yaw_item, approach=0.0,
-                       close_at=close_at, close_z=0.03, hover=hover, boost=BOOST, align_tol=align_tol,
+                       close_at=close_at, close_z=0.03, hover=hover, boost=boost, align_tol=align_tol,
                        align_tol_low=align_tol_low, engaged_walk_tol=ENGAGED_WALK_TOL, descend_step=DESCEND_STEP,
                        rise_first=True, hover_step=HOVER_STEP, height=height, point=POINT)
     site = obs["privileged"][f"grasp_{SIDE}"]
@@ -137,7 +140,7 @@ def _retract(obs, plan, shelf, placed):
     # and a finger dragged the carton over)
     wp = jnp.where(over_item, jnp.stack([site[0], placed[1], jnp.minimum(site[2] + 0.04,
                                                                          placed[2] + RETRACT_ABOVE + 0.03)]),
-                   wb.point_in_heading(obs, RETRACT_XY, site[2] + 0.02))
+                   wb.point_in_heading(obs, RETRACT_XY, jnp.maximum(site[2] + 0.02, placed[2] + RETRACT_ABOVE)))
     q = wb.reach(obs, SIDE, wp, plan.height, jnp.zeros(3), wb.heading_dir(obs, *wb.FWD), jnp.asarray(wb.FINGERS_Y))
     stand = wb.with_arm(wb.standing(0.0, 0.0, 0.0, plan.height), SIDE, q, 1.0)
     return wb.select(inside, stand, plan)
@@ -149,7 +152,7 @@ def plan(obs) -> wb.Plan:
     shelf = pr["shelf_pos"]
     table_h = pr["table_height"]
     drink, veg = pr["drink_pos"], pr["veg_pos"]
-    place_xy = jnp.stack([shelf[0] - PLACE_IN, shelf[1] + 0.12])
+    place_xy = jnp.stack([shelf[0] - PLACE_IN, shelf[1] + PLACE_LEFT])
     # the drink is carried with its bottom above the upper board's front edge
     drink_plan = wb.select(
         wb.holding(obs, SIDE, drink),
@@ -160,7 +163,8 @@ def plan(obs) -> wb.Plan:
     veg_plan = wb.select(
         wb.holding(obs, SIDE, veg),
         _place(obs, veg, shelf, place_xy, pr["lower_height"], VEG_HALF[2], table_h + VEG_HALF[2] + 0.06, None),
-        _pick(obs, veg, pr["veg_quat"], VEG_HOVER, 0.0, None, *VEG_ALIGN, close_at=VEG_CLOSE_AT))
+        _pick(obs, veg, pr["veg_quat"], VEG_HOVER, 0.0, None, *VEG_ALIGN, close_at=VEG_CLOSE_AT,
+              boost=VEG_BOOST))
     veg_plan = wb.select(wb.holding(obs, SIDE, veg), veg_plan, _retract(obs, veg_plan, shelf, drink))
     # the phase: the drink is on the upper board (by position, not yet upright: just released it may tilt
     # past the predicate's 25 deg for a moment, and the drink plan then went for it again and knocked it over)
