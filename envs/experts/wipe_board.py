@@ -23,8 +23,10 @@ START = 0.01  # a stroke starts this far before the patch centre (+y side: every
 END = 0.07  # and drags to this far past it (both relative to where the patch is now: it moves with the hand)
 LINED = 0.045  # press once the hand is this close (y, z) to the stroke start (the hand tracks to ~3 cm)
 PRESS_X = 0.0  # grasp-site target relative to the board surface when pressing in (fingertips ~1.6 cm ahead)
-DRAG_X = -0.016  # ... while dragging: light contact (the site is ~2 cm off the board when the fingers touch;
-#                   pressing hard makes the hand stick by friction)
+DRAG_X = 0.0  # ... and while dragging: pressed on as hard as when pressing in. It was -0.016 (light contact:
+#               the hand lagging 2-4 cm off its target then lost the patch mid-stroke, which stopped 1-2 cm
+#               short of the 2 cm mark); with the patches' hard travel stops (envs/tasks/wipe_board.py) the
+#               pressed patch bears the push. N=100 seed 1000: 68 -> 91 (82 with this alone, soft stops)
 HOVER = 0.07  # hover this far in front of the board surface
 ENGAGED_X = 0.035  # the grasp site is within this of the board surface when the fingers press a patch
 RETRACT_X = 0.04  # closer than this to the board, a hand not stroking backs off before moving sideways
