@@ -24,7 +24,13 @@ PUSH_DZ = 0.06  # push height above the drawer floor (the front spans -0.03..0.1
 # (0.05 under the cabinet's top) it hit the cabinet's top edge / left side while the robot turned to the
 # table and was knocked out of the jaws. (Lower than the table top + 0.1 it hit the table's edge.)
 LIFT_ABOVE = 0.06
-CARRY_ABOVE = 0.09
+# (0.12, was 0.09: stopping at the table the torso pitched ~0.13 rad forward and the hand dipped ~9 cm; the
+# bag's bottom then came down below the table top in front of its edge and caught there)
+CARRY_ABOVE = 0.12
+# turn to the table at up to 1 rad/s (the default 0.7): the bag, pinched near its top, slides down the jaws
+# with time and is swung out of them while turning; N=100 seed 1000: wmax 0.4 -> 52, 0.7 -> 63, 1.0 -> 80,
+# 1.3 -> 80 (1.0 is nearer the tokenizer corpus's 0.8 rad/s)
+CARRY_WMAX = 1.0
 # half the default proportional push on the hand's remaining error near the bag: at 0.6 the open hand
 # swung 3-5 cm across the bag along the finger axis (jaws 9 cm, bag 6 cm), a finger landed on it and
 # pushed it toward the drawer's back wall, attempt after attempt (N=40: 0.6 -> 26, 0.3 -> 31, 0 -> 28)
@@ -61,8 +67,11 @@ def plan(obs) -> wb.Plan:
     # the top and the bag was pushed off the table's edge
     place_pt = jnp.stack([table[0] - 0.06, table[1] - 0.11, pr["table_height"] + BAG_HALF[2] + 0.05])
     yaw_t = wb.facing(obs, place_pt[:2], 0.35)
+    # arrived, the hand first moves over the drop point at the carry height, <= 5 cm a query (swinging across
+    # and down at once in joint space, the hanging bag caught the table's near edge and was pulled out)
     place = wb.carry(obs, SIDE, place_pt, wb.spot_for(place_pt[:2], yaw_t, HAND_PLACE), yaw_t, release_z=0.04,
-                     lift_to=CAB_H + LIFT_ABOVE, carry_z=CAB_H + CARRY_ABOVE)
+                     lift_to=CAB_H + LIFT_ABOVE, carry_z=CAB_H + CARRY_ABOVE, over_first=True,
+                     over_step=0.05, wmax=CARRY_WMAX)
 
     # push the drawer front (right of the handle) in until it is shut: the hand stays just past the
     # front's current face and the base follows the front in (an arm-only push from a fixed spot ran out of

@@ -370,18 +370,31 @@ def grasp(obs, side: str, p_obj, spot_xy, spot_yaw, *, point=FWD_DOWN, approach=
 
 
 def carry(obs, side: str, p_drop, spot_xy, spot_yaw, *, point=FWD_DOWN, release_xy=0.05, release_z=0.04,
-          carry_xy=(0.32, -0.2), walk_tol=0.06, waist=None, height=None, lift_to=None, carry_z=None):
+          carry_xy=(0.32, -0.2), walk_tol=0.06, waist=None, height=None, lift_to=None, carry_z=None,
+          over_first=False, over_step=None, vmax=0.3, wmax=0.7):
     """Holding an object: walk to ``spot`` with the hand at a carry pose, then bring the grasp site to
     ``p_drop`` and open when it is within ``release_xy`` horizontally and ``release_z`` vertically.
     With ``lift_to`` the hand first rises straight up to that height before the robot walks (to clear
     the container the object came out of); ``carry_z`` is the hand's height while walking (default: the
-    drop height)."""
-    vx, vy, wz, e_pos, e_yaw = base_to(obs, spot_xy, spot_yaw)
+    drop height). ``over_first``: once arrived, the hand first moves over the drop point at the carry
+    height and only then comes down (reaching diagonally down, the hanging object caught the support's
+    edge). ``over_step``: with ``over_first``, the hand moves over at most this far (horizontally) a query (the arm
+    swinging 15 cm across in joint space dipped the hanging object onto the table's edge). ``vmax`` /
+    ``wmax``: the base's speed limits while carrying."""
+    vx, vy, wz, e_pos, e_yaw = base_to(obs, spot_xy, spot_yaw, vmax=vmax, wmax=wmax)
     arrived = (e_pos < walk_tol) & (e_yaw < 0.2)
     site = obs["privileged"][f"grasp_{side}"]
     cxy = carry_xy if side == "right" else (carry_xy[0], -carry_xy[1])
-    hold = point_in_heading(obs, cxy, p_drop[2] if carry_z is None else carry_z)
-    tgt = jnp.where(arrived, p_drop, hold)
+    z_carry = p_drop[2] if carry_z is None else carry_z
+    hold = point_in_heading(obs, cxy, z_carry)
+    drop = p_drop
+    if over_first:
+        over = p_drop.at[2].set(jnp.maximum(p_drop[2], z_carry))
+        if over_step is not None:
+            d = over[:2] - site[:2]
+            over = over.at[:2].set(site[:2] + d * jnp.minimum(1.0, over_step / jnp.maximum(jnp.linalg.norm(d), 1e-6)))
+        drop = jnp.where(jnp.linalg.norm(site[:2] - p_drop[:2]) > release_xy, over, p_drop)
+    tgt = jnp.where(arrived, drop, hold)
     # (not once arrived: the drop point may be below ``lift_to``)
     lifting = jnp.zeros((), bool) if lift_to is None else ~arrived & (site[2] < lift_to - 0.02)
     if lift_to is not None:
