@@ -69,7 +69,7 @@ def _raise(obs, pick, table_h, clear):
     return wb.with_arm(pick, SIDE, q, 1.0)
 
 
-def _pick(obs, item, item_quat, hover, grasp_dz, height, align_tol=0.015, align_tol_low=0.035, close_at=0.025,
+def _pick(obs, item, item_quat, hover, grasp_dz, height, align_tol=0.015, align_tol_low=0.035, close_at=0.03,
           boost=BOOST):
     yaw_p = wb.facing(obs, item[:2], -0.35)
     yaw_item = 2.0 * jnp.arctan2(item_quat[3], item_quat[0])
