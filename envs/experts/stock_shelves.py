@@ -55,6 +55,7 @@ DRINK_HOVER = 0.14  # hover above the grasp point (2 cm under the carton's centr
 VEG_HOVER = 0.09
 DRINK_GRASP_DZ = -0.02  # grasp-site target relative to the drink's centre (lower = more clearance when placing)
 PLACE_CLEAR = 0.03  # the held item's bottom is carried this far above the board while moving over it
+ENTRY_AIM = 0.02
 PLACE_STEP = 0.03  # lowering onto the board: item target at most this far below its height, per query
 RETRACT_ABOVE = 0.12  # the open hand rises this far above the placed carton's centre before pulling out
 RESTING = 0.012  # release once the item's centre is within this of resting on the board
@@ -100,7 +101,9 @@ def _place(obs, item, shelf, place_xy, board_h, half, carry_z, height):
     in_shelf = site[0] > front - 0.03
     rest_z = board_h + half
     entry_z = rest_z + PLACE_CLEAR
-    entry = jnp.stack([front - 0.04, place_xy[1], entry_z])
+    # (aimed ENTRY_AIM above the entry height: the carried item sags 2-4 cm below the target and bobbed
+    # under the entry height's tolerance)
+    entry = jnp.stack([front - 0.04, place_xy[1], entry_z + ENTRY_AIM])
     # (a hysteresis: with the item in the shelf or near the entry point the base counts as arrived up to 12 cm
     # off; at the plain 5 cm the standing pelvis's sway flipped the target between the entry and the carry
     # pose, the hand swung 17 cm sideways and the carton slipped out of the jaws)
@@ -111,7 +114,7 @@ def _place(obs, item, shelf, place_xy, board_h, half, carry_z, height):
     hold = wb.point_in_heading(obs, CARRY_XY if SIDE == "right" else (CARRY_XY[0], -CARRY_XY[1]), carry_z)
     tgt = jnp.where(lifting, jnp.stack([item[0], item[1], carry_z + 0.03]), hold)
     at_entry_z = (item[2] > entry_z - 0.012) & (item[2] < entry_z + 0.03)
-    over = jnp.stack([place_xy[0], place_xy[1], entry_z])
+    over = jnp.stack([place_xy[0], place_xy[1], entry_z + ENTRY_AIM])
     over_xy = jnp.linalg.norm(item[:2] - place_xy) < 0.03
     lower = jnp.stack([place_xy[0], place_xy[1], jnp.maximum(rest_z - 0.02, item[2] - PLACE_STEP)])
     t_arr = jnp.where(in_shelf | at_entry_z, jnp.where(over_xy & in_shelf, lower, over), entry)
@@ -121,7 +124,8 @@ def _place(obs, item, shelf, place_xy, board_h, half, carry_z, height):
     # no proportional boost while holding: with it the hand limit-cycled +-4 cm in height at the board's edge
     q = wb.reach(obs, SIDE, site_tgt, h, jnp.zeros(3), wb.heading_dir(obs, *POINT), jnp.asarray(wb.FINGERS_Y),
                  boost=PLACE_BOOST)
-    release = arrived & in_shelf & (item[2] < rest_z + RESTING) & (jnp.linalg.norm(item[:2] - place_xy) < 0.06)
+    # (within 3 cm of the drop point: at 6 cm cartons were let go on the board's front edge and tipped off)
+    release = arrived & in_shelf & (item[2] < rest_z + RESTING) & (jnp.linalg.norm(item[:2] - place_xy) < 0.03)
     moving = ~arrived & ~lifting
     base = wb.standing(jnp.where(moving, vx, 0.0), jnp.where(moving, vy, 0.0), jnp.where(moving, wz, 0.0), h)
     return wb.with_arm(base, SIDE, q, jnp.where(release, 1.0, 0.0))
