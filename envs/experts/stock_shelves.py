@@ -98,9 +98,12 @@ def _place(obs, item, shelf, place_xy, board_h, half, carry_z, height):
     spot = wb.spot_for(place_xy, 0.0, HAND_PLACE)
     vx, vy, wz, e_pos, e_yaw = wb.base_to(obs, spot, 0.0)
     front = shelf[0] - SHELF_HALF[0]
-    in_shelf = site[0] > front - 0.03
     rest_z = board_h + half
     entry_z = rest_z + PLACE_CLEAR
+    # in the unit at the target board's level (the vegetable, carried above the upper board, swung past the
+    # front while coming down to the lower board's entry, was taken for inside, moved in over the upper
+    # board and pushed the drink off)
+    in_shelf = (site[0] > front - 0.03) & (item[2] < entry_z + 0.12)
     # (aimed ENTRY_AIM above the entry height: the carried item sags 2-4 cm below the target and bobbed
     # under the entry height's tolerance)
     entry = jnp.stack([front - 0.04, place_xy[1], entry_z + ENTRY_AIM])
