@@ -23,10 +23,10 @@ START = 0.01  # a stroke starts this far before the patch centre (+y side: every
 END = 0.07  # and drags to this far past it (both relative to where the patch is now: it moves with the hand)
 LINED = 0.045  # press once the hand is this close (y, z) to the stroke start (the hand tracks to ~3 cm)
 PRESS_X = 0.0  # grasp-site target relative to the board surface when pressing in (fingertips ~1.6 cm ahead)
-DRAG_X = 0.0  # ... and while dragging: pressed on as hard as when pressing in. It was -0.016 (light contact:
-#               the hand lagging 2-4 cm off its target then lost the patch mid-stroke, which stopped 1-2 cm
-#               short of the 2 cm mark); with the patches' hard travel stops (envs/tasks/wipe_board.py) the
-#               pressed patch bears the push. N=100 seed 1000: 68 -> 91 (82 with this alone, soft stops)
+DRAG_X = 0.008  # ... and while dragging: pressed on (the site 8 mm past the board surface; the pressed patch's
+#                hard stop bears the push, envs/tasks/wipe_board.py). It was -0.016 (light contact: the hand
+#                lagging 2-4 cm off its target lost the patch mid-stroke, 1-2 cm short of the 2 cm mark).
+#                N=100 seed 1000 / 2000: 68 / - -> 97 / 93 (-0.008: 78, 0.0: 83, 0.016: 91 at seed 1000)
 HOVER = 0.07  # hover this far in front of the board surface
 ENGAGED_X = 0.035  # the grasp site is within this of the board surface when the fingers press a patch
 RETRACT_X = 0.04  # closer than this to the board, a hand not stroking backs off before moving sideways

@@ -75,13 +75,15 @@ class WipeBoard(Task):
                                  damping=5.0, frictionloss=PRESS_FRICTION, armature=0.01, mass=0.01)
             c = props.slide_body(n, f"ink{i}_drag", (0.0, 0.0, 0.0), (0.0, 1.0, 0.0), (-DRAG_TRAVEL, 0.0),
                                  damping=2.0, frictionloss=DRAG_FRICTION, armature=0.01)
-            # hard travel stops: with the default soft limit (timeconst 0.02 s) and the friction loss, a patch
-            # pushed past a stop by the hand was not pushed back but crept on and drifted (pressed patches
-            # popped out by themselves a few tenths of a second after the hand left: ~2 of the 3 un-wipe
-            # events in traced batches); 0.005 s (MuJoCo clamps it to 2 timesteps) restores the stops
+            # hard travel stops and friction loss: with the default soft limit and friction-loss constraints
+            # (time constant 0.02 s) a patch pushed past a stop by the hand was not pushed back but crept on,
+            # and pressed patches popped out by themselves a few tenths of a second after the hand had left
+            # (77 of 105 un-wipe events in a traced batch of 40; 15 of 61 in a batch of 100 after). 0.005 s
+            # (MuJoCo clamps it to 2 timesteps) makes the stops and the friction hold
             for body in (n, c):
                 for j in body.joints:
                     j.solref_limit = [0.005, 1.0]
+                    j.solref_friction = [0.005, 1.0]
             g = props.box(c, f"ink{i}_geom", (PROUD / 2, cy, cz), (-PROUD / 2, 0, 0), INK, mass=0.02)
             # patches touch only the robot (robot geoms have contype 2): never the board or each other
             g.contype, g.conaffinity = 0, 2
