@@ -166,10 +166,11 @@ def plan(obs) -> wb.Plan:
         _place(obs, drink, shelf, place_xy, pr["upper_height"], DRINK_HALF,
                pr["upper_height"] + DRINK_HALF + PLACE_CLEAR, CARRY_HEIGHT),
         _pick(obs, drink, pr["drink_quat"], DRINK_HOVER, DRINK_GRASP_DZ, CARRY_HEIGHT, *DRINK_ALIGN))
-    # the vegetable: lifted clear of the table, then the robot squats in front of the lower board
+    # the vegetable: lifted clear of the table (its bottom 3.5 cm above the top; carried 6 cm above it, it
+    # came down to the lower board later: 24 vs 20 of 40), then the robot squats in front of the lower board
     veg_plan = wb.select(
         wb.holding(obs, SIDE, veg),
-        _place(obs, veg, shelf, place_xy, pr["lower_height"], VEG_HALF[2], table_h + VEG_HALF[2] + 0.06, None),
+        _place(obs, veg, shelf, place_xy, pr["lower_height"], VEG_HALF[2], table_h + VEG_HALF[2] + 0.035, None),
         _pick(obs, veg, pr["veg_quat"], VEG_HOVER, 0.0, None, *VEG_ALIGN, close_at=VEG_CLOSE_AT,
               boost=VEG_BOOST))
     veg_plan = wb.select(wb.holding(obs, SIDE, veg), veg_plan, _retract(obs, veg_plan, shelf, drink))

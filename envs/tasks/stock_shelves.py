@@ -20,10 +20,11 @@ from envs.tasks.base import Task, body_id, free_qpos_adr, mocap_id, register_tas
 
 SHELF_HALF = (0.15, 0.32)  # board half extents
 # Upper board at 0.76 m (was 0.82): the carton (12 cm tall) must be carried with its bottom above the board's
-# front edge; with the arm kept inside the motion tokenizer's joint range the grasp site cannot be held
-# much above the pelvis (IK 3-5 cm short at 0.14 m above it, 0.3 m ahead), so at 0.82 the carton's bottom
-# caught the front edge and it landed on its side (13 of 20 on the board, 0 upright); at 0.76, 11 of 20
-# stood upright. Still a board above the robot's hips, 26 cm above the lower one (a squat for that one).
+# front edge, and with the arm kept inside the motion tokenizer's joint range the grasp site cannot be held
+# much above the pelvis (IK 2-4 cm short at 0.1-0.14 m above it, 0.35 m ahead, plus 2-3 cm of sag): at
+# 0.82 the carton more often caught the front edge or slipped out while the hand strained for the height.
+# Scripted expert, N=100 seed 1000: 0.82 -> 40, 0.76 -> 56. Still a board above the robot's hips, 26 cm above
+# the lower one (which needs a squat).
 UPPER_H = 0.76
 LOWER_H = 0.50
 SHELF_TOP = 1.15
