@@ -275,6 +275,7 @@ def _finish(res: dict, stages: dict, compile_s: dict, args: BenchArgs, sync) -> 
     return res
 
 
+# ----------------------------------------------------------------------------------------- torch
 def _torch_head(torch, mcfg, video_dim: int, dtype, device):
     """A torch DiT-B motion head of the same shape (one embodiment slot gathered, K/V cached)."""
     nn = torch.nn

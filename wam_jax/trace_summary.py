@@ -109,6 +109,3 @@ def host_summary(events: list[dict], calls: int, top: int = 15) -> list[dict]:
         acc.setdefault(e.get("name", "?")[:120], []).append(float(e["dur"]))
     rows = sorted(acc.items(), key=lambda kv: -sum(kv[1]))[:top]
     return [{"name": k, "ms_per_call": sum(v) / 1e3 / calls, "count_per_call": len(v) / calls} for k, v in rows]
-
-
-# ----------------------------------------------------------------------------------------- torch
