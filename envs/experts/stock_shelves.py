@@ -58,6 +58,12 @@ PLACE_CLEAR = 0.03  # the held item's bottom is carried this far above the board
 ENTRY_AIM = 0.02
 PLACE_STEP = 0.03  # lowering onto the board: item target at most this far below its height, per query
 RETRACT_ABOVE = 0.12  # the open hand rises this far above the placed carton's centre before pulling out
+# the vegetable comes down to its entry point in front of the lower board at most this far a query: in one go
+# (while the robot squats) the cube overshot the entry point ~3.5 cm toward the board and ~5 cm below it, landed
+# on the board's front edge and was pushed out of the jaws (20 of 100 fell to the floor there). (Entry 7 cm
+# instead of 4 cm in front of the board: worse, N=100 seed 1000 56 -> 40.)
+VEG_ENTRY_BACK = 0.04
+VEG_ENTRY_STEP = 0.04
 RESTING = 0.012  # release once the item's centre is within this of resting on the board
 
 
@@ -89,7 +95,7 @@ def _pick(obs, item, item_quat, hover, grasp_dz, height, align_tol=0.015, align_
     return wb.select((arrived & low) | up, _raise(obs, pick, table_h, 0.1), pick)
 
 
-def _place(obs, item, shelf, place_xy, board_h, half, carry_z, height):
+def _place(obs, item, shelf, place_xy, board_h, half, carry_z, height, entry_back=0.04, entry_step=None):
     """Holding ``item``: lift it straight up to ``carry_z`` (item centre), walk to the shelf with the hand close
     in front, bring the item in front of the board at its entry height (board + half + PLACE_CLEAR), over the
     drop point, then lower it until it rests on the board and open."""
@@ -106,7 +112,10 @@ def _place(obs, item, shelf, place_xy, board_h, half, carry_z, height):
     in_shelf = (site[0] > front - 0.03) & (item[2] < entry_z + 0.12)
     # (aimed ENTRY_AIM above the entry height: the carried item sags 2-4 cm below the target and bobbed
     # under the entry height's tolerance)
-    entry = jnp.stack([front - 0.04, place_xy[1], entry_z + ENTRY_AIM])
+    entry_aim = entry_z + ENTRY_AIM
+    if entry_step is not None:
+        entry_aim = jnp.maximum(entry_aim, item[2] - entry_step)
+    entry = jnp.stack([front - entry_back, place_xy[1], entry_aim])
     # (a hysteresis: with the item in the shelf or near the entry point the base counts as arrived up to 12 cm
     # off; at the plain 5 cm the standing pelvis's sway flipped the target between the entry and the carry
     # pose, the hand swung 17 cm sideways and the carton slipped out of the jaws)
@@ -170,7 +179,8 @@ def plan(obs) -> wb.Plan:
     # came down to the lower board later: 24 vs 20 of 40), then the robot squats in front of the lower board
     veg_plan = wb.select(
         wb.holding(obs, SIDE, veg),
-        _place(obs, veg, shelf, place_xy, pr["lower_height"], VEG_HALF[2], table_h + VEG_HALF[2] + 0.035, None),
+        _place(obs, veg, shelf, place_xy, pr["lower_height"], VEG_HALF[2], table_h + VEG_HALF[2] + 0.035, None,
+               VEG_ENTRY_BACK, VEG_ENTRY_STEP),
         _pick(obs, veg, pr["veg_quat"], VEG_HOVER, 0.0, None, *VEG_ALIGN, close_at=VEG_CLOSE_AT,
               boost=VEG_BOOST))
     veg_plan = wb.select(wb.holding(obs, SIDE, veg), veg_plan, _retract(obs, veg_plan, shelf, drink))
