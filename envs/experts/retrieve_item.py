@@ -35,6 +35,11 @@ CARRY_WMAX = 1.0
 # swung 3-5 cm across the bag along the finger axis (jaws 9 cm, bag 6 cm), a finger landed on it and
 # pushed it toward the drawer's back wall, attempt after attempt (N=40: 0.6 -> 26, 0.3 -> 31, 0 -> 28)
 GRASP_BOOST = 0.3
+# the jaws close when the grasp site is within 2.4 cm of the bag's centre (the default 2.8): closing
+# earlier pinched the bag nearer its top. N=100 seed 1000 / 2000: 0.028 -> 80 / 76, 0.025 -> 82 / 79,
+# 0.024 -> 83 / 79, 0.022 -> 81 / 79, 0.018 -> 72. (Aiming 4 mm below the centre with 0.022: 64;
+# descend_step 0.02: 68; align_tol 0.03: 73; rise_first: 26; close_z 0.015: 80, unchanged)
+CLOSE_AT = 0.024
 RETREAT = 0.12  # after the release the open hand rises this far above the bag before the arm swings away
 
 
@@ -52,7 +57,8 @@ def plan(obs) -> wb.Plan:
     # the pelvis stays up until the hand is above the drawer's front (hanging low, the squatting robot's
     # hand pushed the front and shut the drawer)
     pick, _ = wb.grasp(obs, SIDE, bag, spot, 0.0, walk_tol=0.06, hold_height=True, hold_above=FRONT_CLEAR,
-                       hover=0.12, waist_pitch=WAIST_PITCH, close_z=0.025, boost=GRASP_BOOST)
+                       hover=0.12, waist_pitch=WAIST_PITCH, close_z=0.025, close_at=CLOSE_AT,
+                       boost=GRASP_BOOST)
     # ... and the hand first rises straight up behind the front: swinging forward from the hanging pose it
     # pressed on the front's top edge and pushed the drawer in
     site = pr[f"grasp_{SIDE}"]
