@@ -63,8 +63,8 @@ RETRACT_ABOVE = 0.12  # the open hand rises this far above the placed carton's c
 # on the board's front edge and was pushed out of the jaws (20 of 100 fell to the floor there). (Entry 7 cm
 # instead of 4 cm in front of the board: worse, N=100 seed 1000 56 -> 40.) 3 cm a query instead of 4: N=100
 # seed 1000 65 -> 68, seed 2000 65 -> 67 (2 cm: 65, 67). Entry 3 cm in front of the board instead of 4 (with
-# 3 cm a query): 69, 70; 2 cm: 75, 75.
-VEG_ENTRY_BACK = 0.02
+# 3 cm a query): 69, 70; 2 cm: 75, 75; 1 cm: 78, 79.
+VEG_ENTRY_BACK = 0.01
 VEG_ENTRY_STEP = 0.03
 RESTING = 0.012  # release once the item's centre is within this of resting on the board
 
