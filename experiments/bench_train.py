@@ -84,6 +84,8 @@ def _print_point(r: dict) -> None:
 def main(argv=None) -> dict:
     argv = sys.argv[1:] if argv is None else list(argv)
     cfg, args = parse_args(argv)
+    if args.trace_dir and not args.sweep:
+        raise SystemExit("--run.trace-dir traces the points of --run.sweep; add e.g. --run.sweep dots:16")
     # the train step owns the card: JAX's default preallocation (75 %) capped the 80 GB H100 at 59.4 GiB
     # in the 2026-12-14 run, which limits the largest batch that fits
     os.environ.setdefault("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.92")
