@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from envs.experts import retrieve_item_motion as rim
 from envs.experts import wholebody as wb
 from envs.tasks.retrieve_item import BAG_HALF, CAB_H, DRAWER_IN, DRAWER_Z
 
@@ -41,6 +42,24 @@ GRASP_BOOST = 0.3
 # descend_step 0.02: 68; align_tol 0.03: 73; rise_first: 26; close_z 0.015: 80, unchanged)
 CLOSE_AT = 0.024
 RETREAT = 0.12  # after the release the open hand rises this far above the bag before the arm swings away
+# the carried bag stays in front of the cabinet's top edge (front face at cab x - 0.18, bag half depth 0.035):
+# the hand target is kept at x <= cab x - CLEAR_DX while the bag rises out of the drawer (once the site is
+# above RISE_Z) and while the carry pose lies beside the cabinet (y <= cab y + CLEAR_DY). Traced at N=100
+# seed 1000, all 8 bags that slipped out of the jaws (6 to the floor, 2 back into the drawer) had struck
+# ``cab_top`` first: lifted straight up from the back of the drawer, or swung over its front edge at the
+# sagging carry pose (site 7-10 cm under its 0.90 m target) while turning to the table. N=100 seed 1000 /
+# 2000: 85 / - -> 89 / 89 (CLEAR_DX 0.29: 88 on seed 1000)
+CLEAR_DX = 0.26
+CLEAR_DY = 0.30
+RISE_Z = 0.66  # site height above which the bag (top ~5 cm above the site) is clear of the drawer's walls
+# lining up for the push: the hand sags 3-8 cm under its target while the squatting robot steps, and at
+# +-4 cm the lined-up test flickered, the hand pulled back to 8 cm behind the front each time it failed, and
+# lining up took 90-160 steps (of 700); the base steps in until within 1.5 cm (was 3: the arm stalled at its
+# reach against the drawer's friction). N=100 seed 1000 (before CLEAR): 83 -> 85, mean steps to success
+# 532 -> 497; with CLEAR, seed 1000 / 2000: 87 / 89 without, 89 / 89 with.
+PUSH_TOL_Y = 0.06
+PUSH_TOL_Z = 0.05
+STEP_TOL = 0.015
 
 
 def plan(obs) -> wb.Plan:
@@ -75,9 +94,10 @@ def plan(obs) -> wb.Plan:
     yaw_t = wb.facing(obs, place_pt[:2], 0.35)
     # arrived, the hand first moves over the drop point at the carry height, <= 5 cm a query (swinging across
     # and down at once in joint space, the hanging bag caught the table's near edge and was pulled out)
-    place = wb.carry(obs, SIDE, place_pt, wb.spot_for(place_pt[:2], yaw_t, HAND_PLACE), yaw_t, release_z=0.04,
-                     lift_to=CAB_H + LIFT_ABOVE, carry_z=CAB_H + CARRY_ABOVE, over_first=True,
-                     over_step=0.05, wmax=CARRY_WMAX)
+    place = rim.carry_clear(obs, SIDE, place_pt, wb.spot_for(place_pt[:2], yaw_t, HAND_PLACE), yaw_t,
+                            clear_x=cab[0] - CLEAR_DX, clear_y=cab[1] + CLEAR_DY, rise_z=RISE_Z, release_z=0.04,
+                            lift_to=CAB_H + LIFT_ABOVE, carry_z=CAB_H + CARRY_ABOVE, over_first=True,
+                            over_step=0.05, wmax=CARRY_WMAX)
 
     # push the drawer front (right of the handle) in until it is shut: the hand stays just past the
     # front's current face and the base follows the front in (an arm-only push from a fixed spot ran out of
@@ -85,7 +105,7 @@ def plan(obs) -> wb.Plan:
     push_y = cab[1] - 0.1
     push_z = DRAWER_Z + PUSH_DZ
     site = pr[f"grasp_{SIDE}"]
-    lined_up = (jnp.abs(site[1] - push_y) < 0.04) & (jnp.abs(site[2] - push_z) < 0.04)
+    lined_up = (jnp.abs(site[1] - push_y) < PUSH_TOL_Y) & (jnp.abs(site[2] - push_z) < PUSH_TOL_Z)
     behind = site[0] < front_now - 0.02
     tgt = jnp.where(lined_up & behind, jnp.stack([front_now + 0.03, push_y, push_z]),
                     jnp.stack([jnp.minimum(site[0], front_now - 0.08), push_y, push_z]))
@@ -96,7 +116,7 @@ def plan(obs) -> wb.Plan:
     h = wb.height_for(push_z)
     waist = jnp.array([0.0, 0.0, 0.2])
     q = wb.reach(obs, SIDE, tgt, h, waist, wb.heading_dir(obs, *wb.FWD), jnp.asarray(wb.FINGERS_Y))
-    step_in = lined_up & (e_pos > 0.03)
+    step_in = lined_up & (e_pos > STEP_TOL)
     push = wb.Plan(vx=jnp.where(step_in, vx, 0.0), vy=jnp.where(step_in, vy, 0.0), wz=wz, height=h, waist=waist,
                    arm_l=wb.rest_arm("left"), arm_r=q, grip=jnp.array([1.0, 0.0]))
     push = wb.select(walking, wb.standing(vx, vy, wz), push)
