@@ -60,6 +60,11 @@ RISE_Z = 0.66  # site height above which the bag (top ~5 cm above the site) is c
 PUSH_TOL_Y = 0.06
 PUSH_TOL_Z = 0.05
 STEP_TOL = 0.015
+# ... and a hand that is not lined up but below the front's top edge holds 3 cm behind the front instead of
+# pulling back to 8 cm behind it (it is in front of the face already; the pull-back is for a hand above the
+# front, which must come down in front of it). N=100 seed 1000 / 2000: 89 / 89 -> 90 / 90, mean steps to
+# success 505 / 517 -> 488 / 495
+PUSH_HOLD_BACK = 0.03
 
 
 def plan(obs) -> wb.Plan:
@@ -107,8 +112,9 @@ def plan(obs) -> wb.Plan:
     site = pr[f"grasp_{SIDE}"]
     lined_up = (jnp.abs(site[1] - push_y) < PUSH_TOL_Y) & (jnp.abs(site[2] - push_z) < PUSH_TOL_Z)
     behind = site[0] < front_now - 0.02
+    pull = jnp.where(site[2] < front_top - 0.01, PUSH_HOLD_BACK, 0.08)
     tgt = jnp.where(lined_up & behind, jnp.stack([front_now + 0.03, push_y, push_z]),
-                    jnp.stack([jnp.minimum(site[0], front_now - 0.08), push_y, push_z]))
+                    jnp.stack([jnp.minimum(site[0], front_now - pull), push_y, push_z]))
     tgt = jnp.where(lined_up & ~behind, jnp.stack([front_now + 0.03, push_y, push_z]), tgt)
     spot = jnp.stack([front_now - PUSH_REACH, push_y + 0.15])
     vx, vy, wz, e_pos, e_yaw = wb.base_to(obs, spot, 0.0, vmax=0.15)
