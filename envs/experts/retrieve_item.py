@@ -65,6 +65,13 @@ STEP_TOL = 0.015
 # front, which must come down in front of it). N=100 seed 1000 / 2000: 89 / 89 -> 90 / 90, mean steps to
 # success 505 / 517 -> 488 / 495
 PUSH_HOLD_BACK = 0.03
+# pushing (lined up, the hand within 3.5 cm of the front's face), the base steps toward a spot 8 cm past its
+# stance spot at up to 0.25 m/s (was 0.15): steered to the stance spot itself, the base lagged ~5 cm behind
+# the moving front and the proportional command (2.5 x error) walked it in at ~0.12 m/s, so the 22-25 cm
+# push took ~1.5 s. N=100 seed 1000 / 2000: 90 / 90 -> 92 / 91, mean steps from the first drawer motion to
+# shut 76 -> 56 (lead 0.04 at 0.2 m/s: 90 / 90)
+PUSH_LEAD = 0.08
+PUSH_VMAX = 0.25
 
 
 def plan(obs) -> wb.Plan:
@@ -123,6 +130,10 @@ def plan(obs) -> wb.Plan:
     waist = jnp.array([0.0, 0.0, 0.2])
     q = wb.reach(obs, SIDE, tgt, h, waist, wb.heading_dir(obs, *wb.FWD), jnp.asarray(wb.FINGERS_Y))
     step_in = lined_up & (e_pos > STEP_TOL)
+    pushing = lined_up & (site[0] > front_now - 0.035)
+    lvx, lvy, _, _, _ = wb.base_to(obs, spot + jnp.array([PUSH_LEAD, 0.0]), 0.0, vmax=PUSH_VMAX)
+    vx = jnp.where(pushing, lvx, vx)
+    vy = jnp.where(pushing, lvy, vy)
     push = wb.Plan(vx=jnp.where(step_in, vx, 0.0), vy=jnp.where(step_in, vy, 0.0), wz=wz, height=h, waist=waist,
                    arm_l=wb.rest_arm("left"), arm_r=q, grip=jnp.array([1.0, 0.0]))
     push = wb.select(walking, wb.standing(vx, vy, wz), push)
