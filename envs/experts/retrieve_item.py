@@ -68,8 +68,9 @@ PUSH_HOLD_BACK = 0.03
 # pushing (lined up, the hand within 3.5 cm of the front's face), the base steps toward a spot 8 cm past its
 # stance spot at up to 0.25 m/s (was 0.15): steered to the stance spot itself, the base lagged ~5 cm behind
 # the moving front and the proportional command (2.5 x error) walked it in at ~0.12 m/s, so the 22-25 cm
-# push took ~1.5 s. N=100 seed 1000 / 2000: 90 / 90 -> 92 / 91, mean steps from the first drawer motion to
-# shut 76 -> 56 (lead 0.04 at 0.2 m/s: 90 / 90)
+# push took ~1.5 s; stepping in to line up is also allowed 0.25 m/s. N=100 seed 1000 / 2000: 90 / 90 ->
+# 92 / 91, mean steps from the first drawer motion to shut 76 -> 56 (the lead alone, line-up steps at 0.15:
+# 91 / 91; lead 0.04 at 0.2 m/s: 90 / 90)
 PUSH_LEAD = 0.08
 PUSH_VMAX = 0.25
 
@@ -124,7 +125,9 @@ def plan(obs) -> wb.Plan:
                     jnp.stack([jnp.minimum(site[0], front_now - pull), push_y, push_z]))
     tgt = jnp.where(lined_up & ~behind, jnp.stack([front_now + 0.03, push_y, push_z]), tgt)
     spot = jnp.stack([front_now - PUSH_REACH, push_y + 0.15])
-    vx, vy, wz, e_pos, e_yaw = wb.base_to(obs, spot, 0.0, vmax=0.15)
+    # (walking there at 0.15 m/s: at 0.25, 87 / 87)
+    wvx, wvy, wwz, e_pos, e_yaw = wb.base_to(obs, spot, 0.0, vmax=0.15)
+    vx, vy, wz, _, _ = wb.base_to(obs, spot, 0.0, vmax=PUSH_VMAX)
     walking = (e_pos > 0.15) | (e_yaw > 0.15)
     h = wb.height_for(push_z)
     waist = jnp.array([0.0, 0.0, 0.2])
@@ -136,7 +139,7 @@ def plan(obs) -> wb.Plan:
     vy = jnp.where(pushing, lvy, vy)
     push = wb.Plan(vx=jnp.where(step_in, vx, 0.0), vy=jnp.where(step_in, vy, 0.0), wz=wz, height=h, waist=waist,
                    arm_l=wb.rest_arm("left"), arm_r=q, grip=jnp.array([1.0, 0.0]))
-    push = wb.select(walking, wb.standing(vx, vy, wz), push)
+    push = wb.select(walking, wb.standing(wvx, wvy, wwz), push)
 
     # just released on the table: the open hand first rises straight up (swinging down to the rest pose,
     # the fingers dragged the bag off the table's edge)
