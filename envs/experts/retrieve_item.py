@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from envs.experts import retrieve_item_motion as rim
 from envs.experts import wholebody as wb
 from envs.tasks.retrieve_item import BAG_HALF, CAB_H, DRAWER_IN, DRAWER_Z
 
@@ -107,10 +106,10 @@ def plan(obs) -> wb.Plan:
     yaw_t = wb.facing(obs, place_pt[:2], 0.35)
     # arrived, the hand first moves over the drop point at the carry height, <= 5 cm a query (swinging across
     # and down at once in joint space, the hanging bag caught the table's near edge and was pulled out)
-    place = rim.carry_clear(obs, SIDE, place_pt, wb.spot_for(place_pt[:2], yaw_t, HAND_PLACE), yaw_t,
-                            clear_x=cab[0] - CLEAR_DX, clear_y=cab[1] + CLEAR_DY, rise_z=RISE_Z, release_z=0.04,
-                            lift_to=CAB_H + LIFT_ABOVE, carry_z=CAB_H + CARRY_ABOVE, over_first=True,
-                            over_step=0.05, wmax=CARRY_WMAX)
+    place = wb.carry(obs, SIDE, place_pt, wb.spot_for(place_pt[:2], yaw_t, HAND_PLACE), yaw_t,
+                     keep_clear=(cab[0] - CLEAR_DX, cab[1] + CLEAR_DY, RISE_Z), release_z=0.04,
+                     lift_to=CAB_H + LIFT_ABOVE, carry_z=CAB_H + CARRY_ABOVE, over_first=True,
+                     over_step=0.05, wmax=CARRY_WMAX)
 
     # push the drawer front (right of the handle) in until it is shut: the hand stays just past the
     # front's current face and the base follows the front in (an arm-only push from a fixed spot ran out of

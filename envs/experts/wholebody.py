@@ -371,7 +371,7 @@ def grasp(obs, side: str, p_obj, spot_xy, spot_yaw, *, point=FWD_DOWN, approach=
 
 def carry(obs, side: str, p_drop, spot_xy, spot_yaw, *, point=FWD_DOWN, release_xy=0.05, release_z=0.04,
           carry_xy=(0.32, -0.2), walk_tol=0.06, waist=None, height=None, lift_to=None, carry_z=None,
-          over_first=False, over_step=None, vmax=0.3, wmax=0.7):
+          over_first=False, over_step=None, vmax=0.3, wmax=0.7, keep_clear=None):
     """Holding an object: walk to ``spot`` with the hand at a carry pose, then bring the grasp site to
     ``p_drop`` and open when it is within ``release_xy`` horizontally and ``release_z`` vertically.
     With ``lift_to`` the hand first rises straight up to that height before the robot walks (to clear
@@ -380,13 +380,19 @@ def carry(obs, side: str, p_drop, spot_xy, spot_yaw, *, point=FWD_DOWN, release_
     height and only then comes down (reaching diagonally down, the hanging object caught the support's
     edge). ``over_step``: with ``over_first``, the hand moves over at most this far (horizontally) a query (the arm
     swinging 15 cm across in joint space dipped the hanging object onto the table's edge). ``vmax`` /
-    ``wmax``: the base's speed limits while carrying."""
+    ``wmax``: the base's speed limits while carrying. ``keep_clear = (clear_x, clear_y, rise_z)``: keep the hand
+    at world x <= ``clear_x`` while lifting once the grasp site is above ``rise_z``, and at the carry pose while
+    it lies at world y <= ``clear_y`` (Retrieve Item: a bag lifted out of the drawer or swung past the cabinet
+    struck the cabinet's top edge and slipped out of the jaws)."""
     vx, vy, wz, e_pos, e_yaw = base_to(obs, spot_xy, spot_yaw, vmax=vmax, wmax=wmax)
     arrived = (e_pos < walk_tol) & (e_yaw < 0.2)
     site = obs["privileged"][f"grasp_{side}"]
     cxy = carry_xy if side == "right" else (carry_xy[0], -carry_xy[1])
     z_carry = p_drop[2] if carry_z is None else carry_z
     hold = point_in_heading(obs, cxy, z_carry)
+    if keep_clear is not None:
+        clear_x, clear_y, rise_z = keep_clear
+        hold = hold.at[0].set(jnp.where(hold[1] < clear_y, jnp.minimum(hold[0], clear_x), hold[0]))
     drop = p_drop
     if over_first:
         over = p_drop.at[2].set(jnp.maximum(p_drop[2], z_carry))
@@ -398,7 +404,10 @@ def carry(obs, side: str, p_drop, spot_xy, spot_yaw, *, point=FWD_DOWN, release_
     # (not once arrived: the drop point may be below ``lift_to``)
     lifting = jnp.zeros((), bool) if lift_to is None else ~arrived & (site[2] < lift_to - 0.02)
     if lift_to is not None:
-        tgt = jnp.where(lifting, site.at[2].set(lift_to + 0.03), tgt)
+        up = site.at[2].set(lift_to + 0.03)
+        if keep_clear is not None:
+            up = up.at[0].set(jnp.where(site[2] > rise_z, jnp.minimum(site[0], clear_x), site[0]))
+        tgt = jnp.where(lifting, up, tgt)
         vx, vy, wz = (jnp.where(lifting, 0.0, v) for v in (vx, vy, wz))
         arrived = arrived & ~lifting
     h = height_for(tgt[2]) if height is None else jnp.asarray(height, jnp.float32)
