@@ -24,6 +24,12 @@ VMAX = np.array([0.35, 0.15, 0.1, 0.3, 0.35, 0.3, 0.2])  # m/s hand speed per ph
 LIFT_Z = 0.93
 # phase boundaries (control steps) and gripper command (1 open, 0 closed)
 PHASES = np.array([0, 50, 92, 110, 142, 195, 225, 10_000])
+# sideways lining up on the approach to the bottle (the open jaws' fingers knocked it over when the hand
+# swung 2-2.6 cm off its line): the hand moves in only while within Y_TOL of the bottle's y (Y_TOL_LATE from
+# step T_LATE on, so a hand with a steady offset still gets there before the jaws close), and the grasp
+# target's y is pushed against the measured offset (gain K_Y) to cancel a steady tracking bias
+Y_TOL, Y_TOL_LATE, T_LATE = 0.012, 0.02, 72
+K_Y = 0.5
 GRIP = np.array([1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 
 
@@ -32,13 +38,18 @@ def _chain():
     return common.ArmChain(g1.robot_model(), "right_grasp")
 
 
-def _goal(phase, bottle, basket, hand):
+def _goal(phase, step, bottle, basket, hand):
     pre = bottle + jnp.array([-0.12, 0.0, 0.005])
-    grasp = bottle + jnp.array([-0.012, 0.0, 0.005])  # a little short: PD overshoot must not push the bottle
+    # a little short: PD overshoot must not push the bottle
+    grasp = bottle + jnp.array([-0.012, -K_Y * (hand[1] - bottle[1]), 0.005])
+    # approach only while lined up sideways: hold the hand's x while its y is off
+    off = jnp.abs(hand[1] - bottle[1]) > jnp.where(step < T_LATE, Y_TOL, Y_TOL_LATE)
+    behind = hand[0] < bottle[0] - 0.03
+    grasp_app = jnp.where(off & behind, jnp.concatenate([hand[:1], grasp[1:]]), grasp)
     lift = jnp.concatenate([hand[:2], jnp.array([LIFT_Z])])
     over = basket + jnp.array([0.0, 0.0, 0.21])
     lower = basket + jnp.array([0.0, 0.0, 0.16])
-    goals = jnp.stack([pre, grasp, grasp, lift, over, lower, lower])
+    goals = jnp.stack([pre, grasp_app, grasp, lift, over, lower, lower])
     return goals[phase]
 
 
@@ -52,7 +63,7 @@ def policy(params, obs, rng, horizon: int = common.HORIZON):
     n = horizon + tm.WINDOW - 1
     steps = t + jnp.arange(n)
     phase = jnp.clip(jnp.searchsorted(jnp.asarray(PHASES), steps, side="right") - 1, 0, len(GRIP) - 1)
-    goals = jax.vmap(lambda ph: _goal(ph, pr["bottle_pos"], pr["basket_pos"], hand))(phase)
+    goals = jax.vmap(lambda ph, st: _goal(ph, st, pr["bottle_pos"], pr["basket_pos"], hand))(phase, steps)
     d = goals - hand
     reach = (jnp.asarray(VMAX)[phase] * g1.CTRL_DT * (jnp.arange(n) + 4.0))[:, None]
     dist = jnp.linalg.norm(d, axis=-1, keepdims=True)
