@@ -79,28 +79,47 @@ class CategorySpecificLinear(nn.Module):
     ``x`` may also hold r adjacent copies of each sample (B * r, ..., in) with ``ids`` (B,) (the
     repeated diffusion steps): each sample's weights are then gathered once for its r copies instead of
     r times (a (B * r, in, out) gather of 2560 x 2560 matrices is most of the head's memory traffic).
+    :meth:`select` + :meth:`apply_selected` split the gather from the matmul, so the Euler sampler
+    gathers once per chunk instead of once per step (same numbers).
     """
 
     num_categories: int
+    in_features: int
     features: int
     axes: tuple[str | None, str | None]
     dtype: Dtype = jnp.bfloat16
 
-    @nn.compact
-    def __call__(self, x: Array, ids: Array) -> Array:
-        fan_in = x.shape[-1]
-        w = self.param("kernel", nn.with_logical_partitioning(nn.initializers.normal(0.02), ("embodiment",) + self.axes),
-                       (self.num_categories, fan_in, self.features), jnp.float32)
-        b = self.param("bias", nn.with_logical_partitioning(nn.initializers.zeros, ("embodiment", self.axes[1])),
-                       (self.num_categories, self.features), jnp.float32)
+    def setup(self):
+        self.kernel = self.param("kernel", nn.with_logical_partitioning(nn.initializers.normal(0.02),
+                                                                        ("embodiment",) + self.axes),
+                                 (self.num_categories, self.in_features, self.features), jnp.float32)
+        self.bias = self.param("bias", nn.with_logical_partitioning(nn.initializers.zeros,
+                                                                    ("embodiment", self.axes[1])),
+                               (self.num_categories, self.features), jnp.float32)
+
+    def select(self, ids: Array) -> dict:
+        """``ids`` (B,) -> ``{"w": (B, in, out), "b": (B, out)}`` in ``dtype`` (NaN rows for bad ids)."""
         ids = ids.astype(jnp.int32)
-        if x.shape[0] % ids.shape[0]:
-            raise ValueError(f"batch {x.shape[0]} is not a multiple of the {ids.shape[0]} embodiment ids")
-        w_sel = jnp.take(w, ids, axis=0, mode="fill", fill_value=jnp.nan).astype(self.dtype)  # (B, in, out)
-        b_sel = jnp.take(b, ids, axis=0, mode="fill", fill_value=jnp.nan).astype(self.dtype)  # (B, out)
-        xs = x.astype(self.dtype).reshape(ids.shape[0], -1, fan_in)  # copies of a sample share its row
-        y = jnp.einsum("bli,bio->blo", xs, w_sel) + b_sel[:, None, :]
+        return {"w": jnp.take(self.kernel, ids, axis=0, mode="fill", fill_value=jnp.nan).astype(self.dtype),
+                "b": jnp.take(self.bias, ids, axis=0, mode="fill", fill_value=jnp.nan).astype(self.dtype)}
+
+    def apply_selected(self, x: Array, selected: dict) -> Array:
+        """``x`` (B * r, ..., in) with :meth:`select`'s weights of B samples -> (B * r, ..., out)."""
+        w, b = selected["w"], selected["b"]
+        if x.shape[-1] != self.in_features:
+            raise ValueError(f"input has {x.shape[-1]} features, this projector takes {self.in_features}")
+        if x.shape[0] % w.shape[0]:
+            raise ValueError(f"batch {x.shape[0]} is not a multiple of the {w.shape[0]} embodiment ids")
+        xs = x.astype(self.dtype).reshape(w.shape[0], -1, self.in_features)  # copies of a sample share its row
+        y = jnp.einsum("bli,bio->blo", xs, w) + b[:, None, :]
         return y.reshape(x.shape[:-1] + (self.features,))
+
+    def __call__(self, x: Array, ids: Array) -> Array:
+        return self.apply_selected(x, self.select(ids))
+
+
+# the projectors :meth:`MotionDiT.velocity` runs at every flow step (their weights live in the context)
+STEP_PROJECTORS = ("action_enc1", "action_enc2", "action_enc3", "decoder1", "decoder2")
 
 
 def cross_attends(block_index: int) -> bool:
@@ -230,13 +249,13 @@ class MotionDiT(nn.Module):
                              f"{c.max_seq_len})")
         E = c.num_embodiments
         # per-embodiment projectors
-        self.state_enc1 = CategorySpecificLinear(E, c.hidden_size, (None, "motion_hidden"), self.dtype)
-        self.state_enc2 = CategorySpecificLinear(E, c.width, ("motion_hidden", "embed"), self.dtype)
-        self.action_enc1 = CategorySpecificLinear(E, c.width, (None, "embed"), self.dtype)
-        self.action_enc2 = CategorySpecificLinear(E, c.width, (None, "mlp"), self.dtype)
-        self.action_enc3 = CategorySpecificLinear(E, c.width, ("mlp", "embed"), self.dtype)
-        self.decoder1 = CategorySpecificLinear(E, c.hidden_size, ("motion_hidden", None), self.dtype)
-        self.decoder2 = CategorySpecificLinear(E, c.action_dim, (None, None), self.dtype)
+        self.state_enc1 = CategorySpecificLinear(E, c.state_dim, c.hidden_size, (None, "motion_hidden"), self.dtype)
+        self.state_enc2 = CategorySpecificLinear(E, c.hidden_size, c.width, ("motion_hidden", "embed"), self.dtype)
+        self.action_enc1 = CategorySpecificLinear(E, c.action_dim, c.width, (None, "embed"), self.dtype)
+        self.action_enc2 = CategorySpecificLinear(E, 2 * c.width, c.width, (None, "mlp"), self.dtype)
+        self.action_enc3 = CategorySpecificLinear(E, c.width, c.width, ("mlp", "embed"), self.dtype)
+        self.decoder1 = CategorySpecificLinear(E, c.hidden_size, c.hidden_size, ("motion_hidden", None), self.dtype)
+        self.decoder2 = CategorySpecificLinear(E, c.hidden_size, c.action_dim, (None, None), self.dtype)
         self.pos_embed = self.param("pos_embed", nn.with_logical_partitioning(nn.initializers.normal(0.02),
                                                                               (None, "embed")),
                                     (c.max_seq_len, c.width), jnp.float32)
@@ -257,7 +276,9 @@ class MotionDiT(nn.Module):
         s = self.state_enc2(nn.relu(self.state_enc1(state[:, None, :], embodiment_id)), embodiment_id)
         feats = video_features.astype(self.dtype)
         kvs = [blk.project_kv(feats) if blk.cross else None for blk in self.blocks]
-        return {"state_token": s, "kv": kvs, "embodiment_id": embodiment_id}
+        # the per-step projectors' weights, gathered once here rather than at every Euler step
+        proj = {name: getattr(self, name).select(embodiment_id) for name in STEP_PROJECTORS}
+        return {"state_token": s, "kv": kvs, "embodiment_id": embodiment_id, "projectors": proj}
 
     def time_conditioning(self, t: Array) -> dict:
         """Everything :meth:`velocity` derives from the flow time alone: ``t`` (B,) ->
@@ -283,12 +304,16 @@ class MotionDiT(nn.Module):
         B, H, A = noisy_actions.shape
         if A != c.action_dim or H > c.max_seq_len:
             raise ValueError(f"noisy_actions must be (B, H<={c.max_seq_len}, {c.action_dim}), got {noisy_actions.shape}")
-        eid = ctx["embodiment_id"]
+        proj = ctx["projectors"]
+
+        def project(name: str, x: Array) -> Array:
+            return getattr(self, name).apply_selected(x, proj[name])
+
         tc = self.time_conditioning(t) if time_cond is None else time_cond
         # action encoder: the same bucket sinusoid on every token
-        a = self.action_enc1(noisy_actions, eid)
+        a = project("action_enc1", noisy_actions)
         tau = jnp.broadcast_to(tc["tau"][:, None, :], (B, H, c.width)).astype(a.dtype)
-        a = self.action_enc3(nn.swish(self.action_enc2(jnp.concatenate([a, tau], -1), eid)), eid)
+        a = project("action_enc3", nn.swish(project("action_enc2", jnp.concatenate([a, tau], -1))))
         a = a.astype(jnp.float32) + self.pos_embed[:H][None]
         s = ctx["state_token"].astype(jnp.float32)
         s = jnp.repeat(s, B // s.shape[0], axis=0) if s.shape[0] != B else s
@@ -298,7 +323,7 @@ class MotionDiT(nn.Module):
         shift, scale = jnp.split(tc["out_mod"], 2, axis=-1)
         x = layer_norm(x, 1e-6) * (1.0 + scale[:, None]) + shift[:, None]
         y = self.proj_out(x[:, -H:].astype(self.dtype))
-        y = self.decoder2(nn.relu(self.decoder1(y, eid)), eid)
+        y = project("decoder2", nn.relu(project("decoder1", y)))
         return y.astype(jnp.float32)
 
     def sampler_time_conditioning(self, batch: int = 1) -> dict:
