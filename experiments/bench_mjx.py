@@ -239,6 +239,8 @@ def main(argv=None):
     ap.add_argument("--exec-steps", type=int, default=8)
     ap.add_argument("--size", type=int, default=64, help="render resolution (square)")
     ap.add_argument("--assist", type=float, default=1.0, help="root-assist strength (reported with every row)")
+    ap.add_argument("--iterations", type=int, default=None,
+                    help="override RobotOptions.iterations (Newton iterations; C MuJoCo gets the same)")
     ap.add_argument("--ls-iterations", type=int, default=None, help="override RobotOptions.ls_iterations")
     ap.add_argument("--max-contact-points", type=int, default=None, help="override RobotOptions (-1 = all)")
     ap.add_argument("--arm-floor-contacts", action="store_true", help="arms collide with the floor (old scene)")
@@ -274,8 +276,9 @@ def main(argv=None):
         info["mujoco"] = mujoco.__version__
     except ImportError:
         pass
-    opts = {k: v for k, v in (("ls_iterations", a.ls_iterations), ("max_contact_points", a.max_contact_points))
-            if v is not None}
+    overrides = (("iterations", a.iterations), ("ls_iterations", a.ls_iterations),
+                 ("max_contact_points", a.max_contact_points))
+    opts = {k: v for k, v in overrides if v is not None}
     if a.arm_floor_contacts:
         opts["arm_floor_contacts"] = True
     sim = build_sim(get_task("kick_soccer"), g1.RobotOptions(**opts))
