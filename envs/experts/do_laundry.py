@@ -9,7 +9,9 @@ from __future__ import annotations
 import dataclasses
 
 import jax.numpy as jnp
+import numpy as np
 
+from envs import controller as ctl
 from envs import g1
 from envs.experts import wholebody as wb
 
@@ -32,6 +34,20 @@ CARRY_XY = (0.20, -0.18)
 # the free (left) arm tucked against the side, elbow up: hanging at rest it catches the open door (which
 # swings out toward the robot on the left) while the robot squats and turns, and the push twists the torso
 TUCK_L = (0.5, 0.1, 0.0, 1.3, 0.0, 0.0, 0.0)
+# the jaws squared to the clothes' short (6 cm) side: the approach and the finger axis turned about z by the
+# item's yaw relative to the heading (folded to the box's 2-fold symmetry; ``grasp`` folds to [-pi/4, pi/4],
+# hence the clip). Facing the stool the item lies 0.2-0.8 rad off the heading; with the jaws (9 cm open) along
+# the heading's y its diagonal footprint was 8.4-10 cm wide across them and a finger landed on it and pushed it
+# across / off the stool (12 of 13 failures at seed 2000). Squared, 12 of 13 were grasped, but (N=100: 87 / 86)
+SQUARE_CLIP = 0.75
+# ... the item's 9 cm axis then lies along the hand and juts out ahead of the fingers: lifted off the stool
+# (right of the machine, level with its front) and carried toward the opening at once, it struck the
+# machine's front-right corner and was knocked out of the jaws (9 of 12 carry losses). The base now waits
+# while the hand, more than BACK_Y right of the opening, is less than BACK behind the machine's front. Waiting
+# longer was worse (the pinched item slipped out; N=100 seeds 2000 / 1000: BACK 0.02 96/95, 0.04 95/97,
+# 0.06 95/96, 0.10 90/91, 0.12 88/81)
+BACK = 0.04
+BACK_Y = 0.15
 
 
 def _carry(obs, p_drop, spot_xy, point, height, carry_z, release_xy=0.05, release_z=0.04, carry_xy=CARRY_XY):
@@ -54,7 +70,9 @@ def _carry(obs, p_drop, spot_xy, point, height, carry_z, release_xy=0.05, releas
     q = wb.reach(obs, SIDE, tgt, height, w_meas, wb.heading_dir(obs, *point), jnp.asarray(wb.FINGERS_Y))
     release = (arrived & (jnp.linalg.norm(site[:2] - p_drop[:2]) < release_xy)
                & (jnp.abs(site[2] - p_drop[2]) < release_z))
-    base = wb.standing(jnp.where(arrived, 0.0, vx), jnp.where(arrived, 0.0, vy), jnp.where(arrived, 0.0, wz), height)
+    front = p_drop[0] - REACH_IN
+    stop = arrived | ((site[0] > front - BACK) & (site[1] < p_drop[1] - BACK_Y))
+    base = wb.standing(jnp.where(stop, 0.0, vx), jnp.where(stop, 0.0, vy), jnp.where(stop, 0.0, wz), height)
     return wb.with_arm(base, SIDE, q, jnp.where(release, 1.0, 0.0))
 
 
@@ -66,7 +84,10 @@ def plan(obs) -> wb.Plan:
     yaw_p = wb.facing(obs, cloth[:2], 0.35)
     # half the default push on the hand's remaining error (at 0.6 the open hand swung across the 6 cm item,
     # a finger landed on it and knocked it off the stool; N=40: 29 -> 34 of 40)
-    pick, _ = wb.grasp(obs, SIDE, cloth, wb.spot_for(cloth[:2], yaw_p, HAND), yaw_p, hold_height=True, boost=0.3)
+    rel = jnp.mod(ctl.wrap(ctl.yaw_of(pr["cloth_quat"]) - wb.yaw_now(obs)) + np.pi / 2, np.pi) - np.pi / 2
+    square = wb.yaw_now(obs) + jnp.clip(rel, -SQUARE_CLIP, SQUARE_CLIP)
+    pick, _ = wb.grasp(obs, SIDE, cloth, wb.spot_for(cloth[:2], yaw_p, HAND), yaw_p, hold_height=True, boost=0.3,
+                       obj_yaw=square)
     drop = opening + jnp.array([REACH_IN, 0.0, 0.03])
     spot = wb.spot_for(drop[:2], 0.0, DROP_HAND)
     # squat to the opening only once there; walking, the pelvis stays at CARRY_H
