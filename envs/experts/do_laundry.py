@@ -82,10 +82,12 @@ def plan(obs) -> wb.Plan:
     cloth, opening = pr["cloth_pos"], pr["opening"]
     held = wb.holding(obs, SIDE, cloth)
     yaw_p = wb.facing(obs, cloth[:2], 0.35)
+    # the jaws squared to the item's short side (SQUARE_CLIP): its yaw relative to the heading, folded to [-pi/2, pi/2)
+    yaw = wb.yaw_now(obs)
+    rel = jnp.mod(ctl.yaw_of(pr["cloth_quat"]) - yaw + np.pi / 2, np.pi) - np.pi / 2
+    square = yaw + jnp.clip(rel, -SQUARE_CLIP, SQUARE_CLIP)
     # half the default push on the hand's remaining error (at 0.6 the open hand swung across the 6 cm item,
     # a finger landed on it and knocked it off the stool; N=40: 29 -> 34 of 40)
-    rel = jnp.mod(ctl.wrap(ctl.yaw_of(pr["cloth_quat"]) - wb.yaw_now(obs)) + np.pi / 2, np.pi) - np.pi / 2
-    square = wb.yaw_now(obs) + jnp.clip(rel, -SQUARE_CLIP, SQUARE_CLIP)
     pick, _ = wb.grasp(obs, SIDE, cloth, wb.spot_for(cloth[:2], yaw_p, HAND), yaw_p, hold_height=True, boost=0.3,
                        obj_yaw=square)
     drop = opening + jnp.array([REACH_IN, 0.0, 0.03])

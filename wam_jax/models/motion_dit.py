@@ -269,7 +269,8 @@ class MotionDiT(nn.Module):
 
     # ------------------------------------------------------------------------------------ pieces
     def context(self, state: Array, video_features: Array, embodiment_id: Array) -> dict:
-        """Flow-time-independent inputs: state token (B, 1, D) and per-cross-block video K/V."""
+        """Flow-time-independent inputs: state token (B, 1, D), per-cross-block video K/V and the
+        per-step projectors' gathered weights (:meth:`CategorySpecificLinear.select` by ``embodiment_id``)."""
         c = self.cfg
         if state.shape[-1] != c.state_dim:
             raise ValueError(f"state must be (B, {c.state_dim}), got {tuple(state.shape)}")
@@ -278,7 +279,7 @@ class MotionDiT(nn.Module):
         kvs = [blk.project_kv(feats) if blk.cross else None for blk in self.blocks]
         # the per-step projectors' weights, gathered once here rather than at every Euler step
         proj = {name: getattr(self, name).select(embodiment_id) for name in STEP_PROJECTORS}
-        return {"state_token": s, "kv": kvs, "embodiment_id": embodiment_id, "projectors": proj}
+        return {"state_token": s, "kv": kvs, "projectors": proj}
 
     def time_conditioning(self, t: Array) -> dict:
         """Everything :meth:`velocity` derives from the flow time alone: ``t`` (B,) ->
