@@ -72,7 +72,7 @@ class CpuSim:
         f = jnp.zeros((self.n,), bool)
         return EnvState(data=self.arrays(), cstate=self._init_c(jnp.asarray(qpos)), info=info,
                         t=jnp.zeros((self.n,), jnp.int32), success=f, success_t=jnp.full((self.n,), -1, jnp.int32),
-                        fell=f, nan=f)
+                        fell=f, nan=f, overflow=f)
 
     def step(self, state: EnvState, actions) -> EnvState:
         actions = jnp.asarray(actions)
@@ -110,7 +110,8 @@ class CpuSim:
         fell = (data.qpos[:, self.env.sim.robot.free_qpos + 2] < FALL_HEIGHT) & live & ~succ
         return EnvState(data=data, cstate=cs, info=state.info, t=t, success=state.success | succ,
                         success_t=jnp.where(succ & (state.success_t < 0), t, state.success_t),
-                        fell=state.fell | fell, nan=state.nan | (jnp.asarray(bad) & ~jnp.asarray(done)))
+                        fell=state.fell | fell, nan=state.nan | (jnp.asarray(bad) & ~jnp.asarray(done)),
+                        overflow=state.overflow)
 
 
 def rollout_cpu(env: Env, policy_fn, params, rng, n_envs: int, n_steps: int | None = None, exec_steps: int = 8,

@@ -6,7 +6,15 @@ physics substeps of 5 ms; the root-assist wrench is recomputed every substep.
 
 Faults: an env whose qpos/qvel become non-finite or explode (|qvel| > ``MAX_QVEL``) is marked ``nan`` and
 frozen at its last good state; envs that succeed or fall are frozen too (their outcome is final).
-Freezing is a per-env ``jnp.where``, so it never touches the other envs of the batch.
+Freezing is a per-env ``jnp.where``, so it never touches the other envs of the batch. A warp env whose
+contacts or constraint rows overflowed Warp's buffers is marked ``overflow`` and frozen the same way
+(Warp drops what does not fit, so its physics is no longer the model's); the evaluator refuses such results.
+
+Physics backends (``Env(..., physics=)``): ``"jax"`` (MJX-JAX, the default: any device, any batch) or
+``"warp"`` (MJX-Warp: MuJoCo Warp kernels behind ``mjx.step``, CUDA or CPU, needs ``warp-lang``). Warp
+preallocates its contact buffer for the whole batch (``naconmax`` = ``max_envs`` x ``contacts_per_env``,
+shared by all envs, not per env) and ``constraints_per_env`` constraint rows per env, so a warp Env is
+built for at most ``max_envs`` envs; :meth:`Env.check_batch` says so before a bigger batch is stepped.
 
 ``CpuSim`` (envs/cpu_sim.py) runs the same task, reset, controller and predicates on C MuJoCo.
 """
@@ -25,6 +33,11 @@ from envs.tasks.base import SimModel, Task, build_sim, get_task
 
 MAX_QVEL = 200.0
 FALL_HEIGHT = 0.45
+PHYSICS = ("jax", "warp")
+# MJX-Warp buffer sizes per env. Expert rollouts of the 9 tasks touched at most 27 contacts per condim
+# group (envs/g1.py, max_contact_points); a pyramidal condim-3 contact is 4 constraint rows, condim 4 is 6.
+WARP_CONTACTS_PER_ENV = 64
+WARP_CONSTRAINTS_PER_ENV = 512
 
 
 @jax.tree_util.register_dataclass
@@ -38,10 +51,11 @@ class EnvState:
     success_t: jax.Array  # int32 first success step (-1 = never)
     fell: jax.Array  # bool, latched
     nan: jax.Array  # bool, latched (non-finite or exploding)
+    overflow: jax.Array  # bool, latched: MJX-Warp ran out of contact / constraint buffer (always False on jax)
 
     @property
     def done(self):
-        return self.success | self.fell | self.nan
+        return self.success | self.fell | self.nan | self.overflow
 
 
 def resolve_task(task) -> Task:
@@ -52,18 +66,61 @@ def resolve_task(task) -> Task:
     raise TypeError(f"task must be a task name (str) or an envs.tasks.base.Task, got {type(task).__name__}")
 
 
-class Env:
-    """MJX env for ``task`` (name or Task). ``controller``: a TokenController (default: committed weights)."""
+def warp_physics_status() -> str:
+    """'available' or why MJX-Warp physics (``Env(physics="warp")``) cannot run here."""
+    try:
+        import warp  # noqa: F401
+    except Exception as e:  # noqa: BLE001 - any import failure means unavailable
+        return f"unavailable (warp-lang not importable: {type(e).__name__}: {e})"
+    from mujoco import mjx
 
-    def __init__(self, task, controller: ctl.TokenController | None = None, sim: SimModel | None = None):
+    if not getattr(mjx.warp, "WARP_INSTALLED", False):
+        return "unavailable (mujoco.mjx could not load its bundled mujoco_warp)"
+    return "available"
+
+
+class Env:
+    """MJX env for ``task`` (name or Task). ``controller``: a TokenController (default: committed weights).
+
+    ``physics``: "jax" | "warp" (module docstring); with "warp", ``max_envs`` (required) bounds the batch
+    and ``contacts_per_env`` / ``constraints_per_env`` size Warp's buffers."""
+
+    def __init__(self, task, controller: ctl.TokenController | None = None, sim: SimModel | None = None, *,
+                 physics: str = "jax", max_envs: int | None = None,
+                 contacts_per_env: int = WARP_CONTACTS_PER_ENV, constraints_per_env: int = WARP_CONSTRAINTS_PER_ENV):
         from mujoco import mjx
 
+        if physics not in PHYSICS:
+            raise ValueError(f"Env physics must be one of {PHYSICS}, got {physics!r}")
         self.task = resolve_task(task)
         self.sim = sim or build_sim(self.task)
         controller = controller or ctl.TokenController()
         mass = float(self.sim.model.body_subtreemass[self.sim.robot.pelvis_body])
         self.controller = ctl.TokenController(controller.params, dataclasses.replace(controller.cfg, robot_mass=mass))
-        self.mx = mjx.put_model(self.sim.model)
+        self.physics = physics
+        self.max_envs = max_envs
+        if physics == "warp":
+            status = warp_physics_status()
+            if status != "available":
+                raise RuntimeError(f"Env(physics='warp'): MJX-Warp is {status}; `pip install warp-lang` "
+                                   f"(the version mujoco-mjx's 'warp' extra pins) or use physics='jax'")
+            if not max_envs or max_envs < 1:
+                raise ValueError("Env(physics='warp') needs max_envs (the largest batch it will step): Warp "
+                                 "allocates one contact buffer for the whole batch")
+            import warp as wp
+            from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
+
+            wp.config.quiet = True  # no line per kernel module loaded
+            mx = mjx.put_model(self.sim.model, impl="warp")
+            # the solver's iteration cap is by design (as on MJX-JAX and C MuJoCo): warn of buffer overflows only
+            warn = int(OverflowType.ALL & ~(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS))
+            self.mx = mx.tree_replace({"opt._impl.warn_overflow": warn})
+            # the per-env template; jax.vmap(reset) batches every field but the shared contact buffers
+            self._data_template = mjx.make_data(self.sim.model, impl="warp", naconmax=max_envs * contacts_per_env,
+                                                njmax=constraints_per_env)
+        else:
+            self.mx = mjx.put_model(self.sim.model)
+            self._data_template = None
         r = self.sim.robot
         self._jq, self._jv = jnp.asarray(r.qpos_joints), jnp.asarray(r.qvel_joints)
         self._aj, self._af = jnp.asarray(r.act_joints), jnp.asarray(r.act_fingers)
@@ -94,7 +151,7 @@ class Env:
         from mujoco import mjx
 
         qpos, qvel, mp, mq, info = self.reset_arrays(rng)
-        d = mjx.make_data(self.mx)
+        d = mjx.make_data(self.mx) if self._data_template is None else self._data_template
         ctrl = jnp.zeros(self.sim.model.nu).at[self._aj].set(qpos[self._jq]).at[self._af].set(g1.GRIPPER_MAX)
         d = d.replace(qpos=qpos, qvel=qvel, mocap_pos=mp, mocap_quat=mq, ctrl=ctrl)
         # kinematics (poses of bodies, geoms, sites, cameras) is all the first observation needs; the
@@ -102,7 +159,13 @@ class Env:
         d = mjx.kinematics(self.mx, d)
         f = jnp.zeros((), bool)
         return EnvState(data=d, cstate=ctl.init_state(qpos), info=info, t=jnp.zeros((), jnp.int32), success=f,
-                        success_t=jnp.full((), -1, jnp.int32), fell=f, nan=f)
+                        success_t=jnp.full((), -1, jnp.int32), fell=f, nan=f, overflow=f)
+
+    def check_batch(self, n_envs: int) -> None:
+        """Raise if ``n_envs`` envs cannot be stepped together by this Env (a warp Env's ``max_envs``)."""
+        if self.physics == "warp" and n_envs > self.max_envs:
+            raise ValueError(f"this Env(physics='warp') was built for max_envs={self.max_envs} (its contact "
+                             f"buffer is shared by the batch); {n_envs} envs need Env(..., max_envs>={n_envs})")
 
     # ------------------------------------------------------------------ step
     def controller_targets(self, cstate, action, qpos, qfrc_bias):
@@ -127,18 +190,28 @@ class Env:
         ctrl, cs = self.controller_targets(state.cstate, action, d0.qpos, d0.qfrc_bias)
         pelvis = self.sim.robot.pelvis_body
 
-        def sub(d, _):
+        def sub(carry, _):
+            d, over = carry
             w = self.root_wrench(cs, d.qpos, d.qvel)
             d = d.replace(xfrc_applied=d.xfrc_applied.at[pelvis].set(w))
-            return mjx.step(self.mx, d), None
+            d = mjx.step(self.mx, d)
+            return (d, over | self._overflowed(d)), None
 
-        d, _ = jax.lax.scan(sub, d0.replace(ctrl=ctrl), None, length=g1.N_SUBSTEPS)
-        return self._finish(state, d, cs)
+        (d, over), _ = jax.lax.scan(sub, (d0.replace(ctrl=ctrl), jnp.zeros((), bool)), None, length=g1.N_SUBSTEPS)
+        return self._finish(state, d, cs, over)
 
-    def _finish(self, state, d, cs):
+    def _overflowed(self, d) -> jax.Array:
+        """Whether Warp's step had more contacts (batch total) or constraint rows (this env) than buffer."""
+        if self.physics != "warp":
+            return jnp.zeros((), bool)
+        w = d._impl
+        return (jnp.max(w.nacon) > w.naconmax) | (jnp.max(w.nefc) > w.njmax)
+
+    def _finish(self, state, d, cs, over):
         bad = ~(jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))) | (jnp.max(jnp.abs(d.qvel)) > MAX_QVEL)
-        freeze = state.done | bad
-        data = jax.tree_util.tree_map(lambda o, n: jnp.where(freeze, o, n), state.data, d)
+        over = over & ~state.done
+        freeze = state.done | bad | over
+        data = d.where(freeze, state.data)  # Warp's shared contact buffers are not per env: Data.where knows
         cs = jax.tree_util.tree_map(lambda o, n: jnp.where(freeze, o, n), state.cstate, cs)
         t = state.t + 1
         live = ~freeze
@@ -146,7 +219,7 @@ class Env:
         fell = (data.qpos[self.sim.robot.free_qpos + 2] < FALL_HEIGHT) & live & ~succ
         return EnvState(data=data, cstate=cs, info=state.info, t=t, success=state.success | succ,
                         success_t=jnp.where(succ & (state.success_t < 0), t, state.success_t),
-                        fell=state.fell | fell, nan=state.nan | (bad & ~state.done))
+                        fell=state.fell | fell, nan=state.nan | (bad & ~state.done), overflow=state.overflow | over)
 
     # ------------------------------------------------------------------ observations
     def proprio(self, data):

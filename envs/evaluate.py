@@ -10,6 +10,9 @@ compiled ONCE for all tasks when it reads only task-independent observation keys
 image + raw proprio + prompt id, see :func:`wam_env_policy`; random tokens: nothing), and each task's
 physics + render program is compiled in a background thread while the previous task runs. Each result
 records its compile and run seconds.
+
+``physics`` (mjx backend): "jax" (MJX-JAX) or "warp" (MJX-Warp, envs/env.py); a warp result whose
+contacts overflowed Warp's buffers raises instead of being reported.
 """
 
 from __future__ import annotations
@@ -98,11 +101,13 @@ class TaskResult:
 def evaluate_task(task_name: str, policy_kind: str, *, n_envs: int, n_steps: int, exec_steps: int, seed: int,
                   root_assist: float, backend: str, render_size: int, micro_batch: int, latency_steps: int,
                   num_videos: int, out_dir: Path, progress=None, policy_fn=None,
-                  policy_params=None) -> TaskResult:
+                  policy_params=None, physics: str = "jax") -> TaskResult:
     task = get_task(task_name)
     params = tok.load()
     controller = ctl.TokenController(params, ctl.ControllerConfig(assist=root_assist))
-    env = Env(task, controller)
+    if physics != "jax" and backend != "mjx":
+        raise ValueError(f"physics={physics!r} needs the mjx backend (the cpu backend steps C MuJoCo)")
+    env = Env(task, controller, physics=physics, max_envs=n_envs)
     steps = n_steps or env.episode_steps
     policy = resolve_policy(policy_kind, task_name) if policy_fn is None else policy_fn
     pparams = params if policy_fn is None else policy_params  # e.g. wam_jax.policy.Policy.params
@@ -117,6 +122,7 @@ def evaluate_task(task_name: str, policy_kind: str, *, n_envs: int, n_steps: int
         run = make_rollout(policy, task, n_envs, steps, exec_steps, env=env, renderer=renderer,
                            micro_batch=micro_batch, latency_steps=latency_steps, n_video=num_videos)
         out = jax.device_get(run(pparams, rng))
+        check_overflow(task_name, out)
         succ, st, fell, nan = out["success"], out["success_t"], out["fell"], out["nan"]
         if num_videos:
             video = np.asarray(out["frames"])[:, 0]  # first env, one frame per policy query
@@ -148,6 +154,15 @@ def evaluate_task(task_name: str, policy_kind: str, *, n_envs: int, n_steps: int
     return _result(task, np.asarray(succ), np.asarray(st), fell, nan, n_envs, time.time() - t0)
 
 
+def check_overflow(task_name: str, out: dict) -> None:
+    """Raise if any env of a rollout overflowed MJX-Warp's contact / constraint buffers."""
+    n = int(np.sum(out["overflow"]))
+    if n:
+        raise RuntimeError(f"{task_name}: {n} of {len(out['overflow'])} envs overflowed MJX-Warp's contact or "
+                           "constraint buffers (their physics dropped contacts); build the Env with larger "
+                           "contacts_per_env / constraints_per_env (envs/env.py)")
+
+
 def _result(task, succ, st, fell, nan, n_envs, seconds, **kw) -> TaskResult:
     k = int(np.sum(succ))
     tts = st[st >= 0]
@@ -177,7 +192,8 @@ WAM_OBS_KEYS = ("image", "proprio", "prompt_id")
 def evaluate_tasks(tasks, policy_kind: str, *, n_envs: int, n_steps: int, exec_steps: int, seed: int,
                    root_assist: float, backend: str, render_size: int, micro_batch: int, latency_steps: int,
                    num_videos: int, out_dir: Path, wam_policy=None, progress=None, log=print,
-                   chunk_shape: tuple[int, ...] | None = None, compile_only: bool = False) -> list[TaskResult]:
+                   chunk_shape: tuple[int, ...] | None = None, compile_only: bool = False,
+                   physics: str = "jax") -> list[TaskResult]:
     """Evaluate ``tasks`` (names) with ``policy_kind`` (expert | random) or a ``wam_jax.policy.Policy``
     (``wam_policy``); mjx: shared policy compile + per-task physics compiled ahead of the runs in a
     background thread (see the module docstring); cpu: :func:`evaluate_task` per task.
@@ -188,6 +204,8 @@ def evaluate_tasks(tasks, policy_kind: str, *, n_envs: int, n_steps: int, exec_s
     demo`` does this while it trains; the programs do not depend on the policy)."""
     tasks = list(tasks)
     if backend == "cpu":
+        if physics != "jax":
+            raise ValueError(f"physics={physics!r} needs the mjx backend (the cpu backend steps C MuJoCo)")
         if wam_policy is not None:
             raise ValueError("the MotionWAM policy sees rendered images: use --run.backend mjx")
         out = []
@@ -236,7 +254,7 @@ def evaluate_tasks(tasks, policy_kind: str, *, n_envs: int, n_steps: int, exec_s
 
     def prepare(name):
         t0 = time.time()
-        env = Env(get_task(name), controller)
+        env = Env(get_task(name), controller, physics=physics, max_envs=n_envs)
         steps = n_steps or env.episode_steps
         sr = StepRollout(env.task, n_envs, steps, exec_steps, env=env, latency_steps=latency_steps,
                          renderer=Renderer.create(env.sim.model, render_size, render_size), n_video=num_videos)
@@ -265,6 +283,7 @@ def evaluate_tasks(tasks, policy_kind: str, *, n_envs: int, n_steps: int, exec_s
             out = jax.device_get(sr.run(q, pparams, rng, progress=None if progress is None else
                                         (lambda it, n=name: progress(it, desc=n, leave=False))))
             run_s = time.time() - t0
+            check_overflow(name, out)
             if num_videos:
                 _write_video(out_dir / f"{name}.mp4", np.asarray(out["frames"])[:, 0], max(1, round(50 / exec_steps)))
             r = _result(sr.env.task, out["success"], out["success_t"], out["fell"], out["nan"], n_envs, run_s,

@@ -118,6 +118,7 @@ def _outputs(env: Env, states, frames=None) -> dict:
         "time_to_success": jnp.where(st >= 0, st.astype(jnp.float32) * g1.CTRL_DT, jnp.nan),
         "fell": states.fell,
         "nan": states.nan,
+        "overflow": states.overflow,
         "final_root": states.data.qpos[:, env.sim.robot.free_qpos:env.sim.robot.free_qpos + 7],
     }
     if frames is not None:
@@ -138,6 +139,7 @@ def make_rollout(policy_fn, task, n_envs: int, n_steps: int | None = None, exec_
 
     ``poison`` (n_envs,) bool marks envs that start with NaN velocities (fault-injection tests)."""
     env = env or Env(resolve_task(task))
+    env.check_batch(n_envs)
     n_steps = int(n_steps or env.episode_steps)
     mb = _check_sizes(n_envs, n_steps, exec_steps, latency_steps, micro_batch)
     n_queries = -(-n_steps // exec_steps)
@@ -204,7 +206,10 @@ def make_query(policy_fn, n_envs: int, micro_batch: int | None = None, obs_keys:
 def host_reset(env: Env, rngs, mj_model=None) -> EnvState:
     """Batched reset without an MJX kinematics program: the env's pure randomised ``reset_arrays``
     (jitted, vmapped), then ``mj_kinematics`` on C MuJoCo and ``mjx.put_data`` per env, stacked.
-    Same state as ``jax.vmap(env.reset)(rngs)`` up to float32 rounding of the kinematics."""
+    Same state as ``jax.vmap(env.reset)(rngs)`` up to float32 rounding of the kinematics. A warp Env
+    resets with ``jax.vmap(env.reset)`` (its contact buffers are shared by the batch, not stackable)."""
+    if env.physics == "warp":
+        return jax.jit(jax.vmap(env.reset))(rngs)
     import mujoco
     from mujoco import mjx
 
@@ -228,7 +233,7 @@ def host_reset(env: Env, rngs, mj_model=None) -> EnvState:
     f = jnp.zeros((n,), bool)
     return EnvState(data=data, cstate=jax.vmap(ctl.init_state)(jnp.asarray(qpos)), info=jax.tree_util.tree_map(
         jnp.asarray, info), t=jnp.zeros((n,), jnp.int32), success=f, success_t=jnp.full((n,), -1, jnp.int32),
-        fell=f, nan=f)
+        fell=f, nan=f, overflow=f)
 
 
 class StepRollout:
@@ -242,6 +247,7 @@ class StepRollout:
                  env: Env | None = None, renderer=None, latency_steps: int = 0, n_video: int = 0,
                  jit_reset: bool = False):
         self.env = env or Env(resolve_task(task))
+        self.env.check_batch(n_envs)
         self.n_envs, self.exec_steps, self.latency_steps = n_envs, exec_steps, latency_steps
         self.n_steps = int(n_steps or self.env.episode_steps)
         _check_sizes(n_envs, self.n_steps, exec_steps, latency_steps, None)

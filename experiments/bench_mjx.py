@@ -22,6 +22,10 @@ compiles overlap on a many-core host), then times them one by one, then runs the
 ``--deadline-s`` bounds the whole run: remaining timings are skipped (and said so) and the JSON is
 written after every measurement, so a killed run still leaves its numbers.
 
+``--physics jax,warp`` times each size with MJX-JAX and with MJX-Warp (``Env(physics="warp")``, needs
+``warp-lang``; one warp Env sized for the largest batch). A physics that cannot run here is reported as
+such in its rows and the others still run.
+
 Writes ``bench_mjx.json`` and ``bench_mjx.md`` (the table) into ``--out`` (a directory). Uses argparse
 only (the GPU image has no tyro). Root assist: every row carries the ``assist`` it ran with.
 """
@@ -176,6 +180,7 @@ def time_program(compiled, params, n_envs, n_steps, exec_steps, render, min_s: f
            "reps": len(walls), "control_steps_per_s": n_envs * n_steps / wall,
            "physics_steps_per_s": n_envs * n_steps * 4 / wall,
            "nan_envs": int(np.asarray(out["nan"]).sum()), "fell": int(np.asarray(out["fell"]).sum()),
+           "overflow_envs": int(np.asarray(out["overflow"]).sum()),
            "success": int(np.asarray(out["success"]).sum())}
     if render:
         frames = np.asarray(out["frames"])
@@ -210,23 +215,23 @@ def bench_sonic_decoder(n_envs: int, iters: int = 20) -> dict:
 def table(rows, cpu, cpu_phys) -> str:
     ref = cpu["control_steps_per_s"] if cpu else None
     refp = cpu_phys["control_steps_per_s"] if cpu_phys else None
-    lines = ["| n_envs | rendering | control steps/s | physics steps/s | frames/s | compile s | x C MuJoCo "
-             "| x C phys | assist |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = ["| physics | n_envs | rendering | control steps/s | physics steps/s | frames/s | compile s | x C MuJoCo "
+             "| x C phys | assist |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         rend = f"{r['render']}x{r['render']}" if r["render"] else "off"
         if "error" in r or "skipped" in r:
             why = r.get("error") or r.get("skipped")
-            lines.append(f"| {r['n_envs']} | {rend} | {why[:80]} | | | | | | {r['assist']} |")
+            lines.append(f"| {r['physics']} | {r['n_envs']} | {rend} | {why[:80]} | | | | | | {r['assist']} |")
             continue
         x = f"{r['control_steps_per_s'] / ref:.1f}" if ref else "-"
         xp = f"{r['control_steps_per_s'] / refp:.1f}" if refp else "-"
         fps = f"{r['frames_per_s']:,.0f}" if "frames_per_s" in r else "-"
-        lines.append(f"| {r['n_envs']} | {rend} | {r['control_steps_per_s']:,.0f} | {r['physics_steps_per_s']:,.0f} "
+        lines.append(f"| {r['physics']} | {r['n_envs']} | {rend} | {r['control_steps_per_s']:,.0f} | {r['physics_steps_per_s']:,.0f} "
                      f"| {fps} | {r.get('compile_s', float('nan')):.0f} | {x} | {xp} | {r['assist']} |")
     for c in (cpu, cpu_phys):
         if c:
             who = f"{c.get('procs', c.get('threads'))} {'procs' if 'procs' in c else 'threads'}"
-            lines.append(f"| {c['kind']}, {who}, {c['envs']} envs | off | {c['control_steps_per_s']:,.0f} | "
+            lines.append(f"| C MuJoCo | {c['kind']}, {who}, {c['envs']} envs | off | {c['control_steps_per_s']:,.0f} | "
                          f"{c['physics_steps_per_s']:,.0f} | - | - | - | - | {c['assist']} |")
     return "\n".join(lines)
 
@@ -235,6 +240,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--envs", default="256,1024,4096,8192,16384")
     ap.add_argument("--render", default="both", choices=["both", "on", "off"])
+    ap.add_argument("--physics", default="jax", help="comma list of MJX physics: jax, warp")
     ap.add_argument("--steps", type=int, default=64, help="control steps per timed rollout")
     ap.add_argument("--exec-steps", type=int, default=8)
     ap.add_argument("--size", type=int, default=64, help="render resolution (square)")
@@ -258,7 +264,7 @@ def main(argv=None):
     from envs import controller as ctl
     from envs import g1
     from envs import tokenizer as tok
-    from envs.env import Env
+    from envs.env import PHYSICS, Env, warp_physics_status
     from envs.render import Renderer, warp_status
     from envs.tasks.base import build_sim, get_task
 
@@ -268,7 +274,7 @@ def main(argv=None):
     dev = jax.devices()[0]
     info = {"device": getattr(dev, "device_kind", str(dev)), "backend": jax.default_backend(),
             "cpu_cores": os.cpu_count(), "jax": jax.__version__, "python": platform.python_version(),
-            "warp_renderer": warp_status(), "date": time.strftime("%Y-%m-%d %H:%M"), "assist": a.assist,
+            "warp_renderer": warp_status(), "warp_physics": warp_physics_status(), "date": time.strftime("%Y-%m-%d %H:%M"), "assist": a.assist,
             "steps": a.steps, "exec_steps": a.exec_steps, "size": a.size}
     try:
         import mujoco
@@ -281,15 +287,26 @@ def main(argv=None):
     opts = {k: v for k, v in overrides if v is not None}
     if a.arm_floor_contacts:
         opts["arm_floor_contacts"] = True
+    physics = [p for p in a.physics.split(",") if p]
+    if not physics or any(p not in PHYSICS for p in physics):
+        ap.error(f"--physics takes a comma list of {PHYSICS}, got {a.physics!r}")
     sim = build_sim(get_task("kick_soccer"), g1.RobotOptions(**opts))
-    env = Env(sim.task, sim=sim, controller=ctl.TokenController(cfg=ctl.ControllerConfig(assist=a.assist)))
+    controller = ctl.TokenController(cfg=ctl.ControllerConfig(assist=a.assist))
+    env = Env(sim.task, sim=sim, controller=controller)
     info["scene"] = scene_info(env, opts)
     print(json.dumps(info), flush=True)
     params = tok.load()
     renderer = Renderer.create(env.sim.model, a.size, a.size)
     sizes = [int(x) for x in a.envs.split(",") if x]
     modes = {"both": [a.size, 0], "on": [a.size], "off": [0]}[a.render]
-    configs = [(n, r) for n in sizes for r in modes]
+    envs, unavailable = {"jax": env}, {}
+    if "warp" in physics:
+        try:
+            envs["warp"] = Env(sim.task, sim=sim, controller=controller, physics="warp", max_envs=max(sizes))
+        except Exception as e:  # noqa: BLE001 - e.g. warp-lang not installed on this machine: say so, go on
+            unavailable["warp"] = f"{type(e).__name__}: {str(e)[:200]}"
+            print(f"MJX-Warp physics unavailable: {unavailable['warp']}", flush=True)
+    configs = [(p, n, r) for p in physics for n in sizes for r in modes]
     state = {"info": info, "mjx": [], "cpu": None, "cpu_physics": None, "sonic_decoder": None}
 
     def dump():
@@ -298,10 +315,11 @@ def main(argv=None):
 
     # 1. lower every program (tracing is Python: sequential), compile them concurrently in threads, and
     #    time each one as soon as it is compiled (largest sizes first: a deadline cuts the small ones)
-    configs.sort(key=lambda c: (-c[0], c[1] == 0))
+    configs.sort(key=lambda c: (-c[1], c[2] == 0, c[0]))
     lowered = {}
-    for n, r in configs:
-        lowered[(n, r)] = make_program(env, params, n, a.steps, a.exec_steps, renderer if r else None)
+    for p, n, r in configs:
+        if p in envs:
+            lowered[(p, n, r)] = make_program(envs[p], params, n, a.steps, a.exec_steps, renderer if r else None)
     print(f"lowered {len(lowered)} programs in {time.perf_counter() - t_start:.0f} s", flush=True)
 
     def compile_one(key):
@@ -310,19 +328,24 @@ def main(argv=None):
 
     workers = a.compile_workers or max(1, len(configs))
     pool = cf.ThreadPoolExecutor(max_workers=workers)
-    futs = {k: pool.submit(compile_one, k) for k in configs}
+    futs = {k: pool.submit(compile_one, k) for k in configs if k in lowered}
     t_compile = time.perf_counter()
-    for n, r in configs:
-        base = {"n_envs": n, "render": r, "assist": a.assist}
+    for p, n, r in configs:
+        base = {"physics": p, "n_envs": n, "render": r, "assist": a.assist}
         left = a.deadline_s - (time.perf_counter() - t_start)
+        if p in unavailable:
+            row = {**base, "error": f"unavailable: {unavailable[p]}"}
+            print(json.dumps(row), flush=True)
+            state["mjx"].append(row)
+            continue
         try:
-            c, cs = futs[(n, r)].result(timeout=max(left, 0.0))
+            c, cs = futs[(p, n, r)].result(timeout=max(left, 0.0))
         except cf.TimeoutError:
             row = {**base, "skipped": f"deadline {a.deadline_s:.0f} s reached (not compiled/timed)"}
         except Exception as e:  # noqa: BLE001 - e.g. out of memory at a large size: record, go on
             row = {**base, "error": f"compile: {type(e).__name__}: {str(e)[:300]}"}
         else:
-            print(f"compiled n_envs={n} render={r} in {cs:.0f} s", flush=True)
+            print(f"compiled physics={p} n_envs={n} render={r} in {cs:.0f} s", flush=True)
             if time.perf_counter() - t_start > a.deadline_s:
                 row = {**base, "skipped": f"deadline {a.deadline_s:.0f} s reached (compiled, not timed)"}
             else:
@@ -341,13 +364,14 @@ def main(argv=None):
     pool.shutdown(wait=False, cancel_futures=True)
     lowered.clear()
     # rendering must cost something: same size with and without rendering
-    for n in sizes:
-        on = next((r for r in state["mjx"] if r["n_envs"] == n and r["render"] and "flops" in r), None)
-        off = next((r for r in state["mjx"] if r["n_envs"] == n and not r["render"] and "flops" in r), None)
+    for p, n in ((p, n) for p in physics for n in sizes):
+        rows = [r for r in state["mjx"] if r["physics"] == p and r["n_envs"] == n and "flops" in r]
+        on = next((r for r in rows if r["render"]), None)
+        off = next((r for r in rows if not r["render"]), None)
         if on and off:
             on["render_flops_extra"] = on["flops"] - off["flops"]
             if not on["flops"] > off["flops"]:
-                print(f"WARNING n_envs={n}: the rendering program is not more expensive than the plain one "
+                print(f"WARNING physics={p} n_envs={n}: the rendering program is not more expensive than the plain one "
                       f"({on['flops']:.3g} vs {off['flops']:.3g} flops): was the renderer dropped?", flush=True)
 
     try:

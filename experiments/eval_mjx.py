@@ -3,6 +3,7 @@
     python -m experiments.eval_mjx                                   # expert, every task with an expert
     python -m experiments.eval_mjx --run.policy random --eval.n-envs 64 --eval.tasks kick_soccer
     python -m experiments.eval_mjx --run.backend mjx --eval.n-envs 1024    # on a GPU
+    python -m experiments.eval_mjx --run.backend mjx --run.physics warp    # MJX-Warp physics (warp-lang)
     python -m experiments.eval_mjx --checkpoint runs/tiny/stage3 --eval.tasks kick_soccer   # a trained policy
 
 Writes <eval.out_dir>/results.json, results.md (Wilson 95% intervals), success.png and <task>.mp4.
@@ -22,6 +23,7 @@ class EvalArgs:
     policy: str = "expert"  # expert | random (ignored when --run.checkpoint is given)
     checkpoint: str = ""  # a trained MotionWAM checkpoint dir: evaluate it through wam_jax.policy's sample_fn
     backend: str = "auto"  # auto (mjx on an accelerator, else cpu) | mjx | cpu (C MuJoCo, same env functions)
+    physics: str = "jax"  # mjx backend: jax (MJX-JAX) | warp (MJX-Warp; needs warp-lang)
     compile_only: bool = False  # mjx: only compile the tasks' physics + render programs (for chunks of the
     # config's motion horizon) into JAX's persistent cache (JAX_COMPILATION_CACHE_DIR) and exit
 
@@ -89,7 +91,8 @@ def main(argv=None) -> list:
     out = Path(ev.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     renderer = warp_status()
-    print(f"backend {backend}; MJX-Warp renderer: {renderer}; root assist {ev.root_assist}", flush=True)
+    print(f"backend {backend}, physics {run.physics}; MJX-Warp renderer: {renderer}; root assist {ev.root_assist}",
+          flush=True)
     if run.compile_only:
         if backend != "mjx" or not jax.config.jax_compilation_cache_dir:
             raise SystemExit("--run.compile-only needs --run.backend mjx and a persistent compilation cache "
@@ -99,14 +102,16 @@ def main(argv=None) -> list:
                                 seed=ev.seed, root_assist=ev.root_assist, backend=backend, render_size=ev.render_size,
                                 micro_batch=ev.policy_micro_batch, latency_steps=ev.latency_steps,
                                 num_videos=ev.num_videos, out_dir=out, log=lambda s: print(s, flush=True),
-                                chunk_shape=(ev.n_envs, m.horizon, m.action_dim), compile_only=True)
+                                chunk_shape=(ev.n_envs, m.horizon, m.action_dim), compile_only=True,
+                                physics=run.physics)
         return []
     results = evaluate.evaluate_tasks(tasks, run.policy, n_envs=ev.n_envs, n_steps=ev.n_steps,
                                       exec_steps=ev.exec_steps, seed=ev.seed, root_assist=ev.root_assist,
                                       backend=backend, render_size=ev.render_size, micro_batch=ev.policy_micro_batch,
                                       latency_steps=ev.latency_steps, num_videos=ev.num_videos, out_dir=out,
-                                      wam_policy=pol, progress=progress, log=lambda m: print(m, flush=True))
-    meta = {"policy": run.checkpoint or run.policy, "backend": backend, "root_assist": ev.root_assist, "renderer": renderer,
+                                      wam_policy=pol, progress=progress, log=lambda m: print(m, flush=True),
+                                      physics=run.physics)
+    meta = {"policy": run.checkpoint or run.policy, "backend": backend, "physics": run.physics, "root_assist": ev.root_assist, "renderer": renderer,
             "exec_steps": ev.exec_steps, "latency_steps": ev.latency_steps, "seed": ev.seed, "config": cfg.name,
             "n_envs": ev.n_envs, "n_steps": ev.n_steps or "episode"}
     evaluate.write_reports(results, meta, out)

@@ -1,0 +1,73 @@
+"""MJX-Warp physics (``Env(physics="warp")``, MuJoCo Warp's CPU device here): the same closed loop as
+MJX-JAX, checked against C MuJoCo, plus its buffer-overflow guard and batch limit."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs import tokenizer as tok
+from envs.cpu_sim import CpuSim
+from envs.env import Env, warp_physics_status
+from envs.evaluate import check_overflow
+from envs.experts import kick_soccer as expert
+from envs.rollout import StepRollout, make_query, make_rollout
+
+N_ENVS = 4
+
+
+@pytest.fixture(scope="module")
+def warp_env():
+    assert warp_physics_status() == "available", warp_physics_status()  # warp-lang is a test dependency
+    return Env("kick_soccer", physics="warp", max_envs=N_ENVS)
+
+
+def test_warp_step_follows_c_mujoco(warp_env):
+    """Same resets and actions: after 10 control steps (40 physics steps, contacts on both feet) the warp
+    state stays within float32 + solver tolerance of C MuJoCo's."""
+    env, params = warp_env, tok.load()
+    keys = jax.random.split(jax.random.PRNGKey(3), N_ENVS)
+    cpu = CpuSim(env, N_ENVS)
+    c_state = cpu.reset(keys)
+    w_state = jax.jit(jax.vmap(env.reset))(keys)
+    np.testing.assert_allclose(np.asarray(w_state.data.qpos), np.asarray(c_state.data.qpos), atol=1e-6)
+    obs = jax.vmap(env.observe)(w_state)
+    chunk = jax.vmap(expert.policy, in_axes=(None, 0, 0))(params, obs, keys)
+    step = jax.jit(jax.vmap(env.step))
+    for k in range(10):
+        w_state = step(w_state, chunk[:, k])
+        c_state = cpu.step(c_state, chunk[:, k])
+    w_q, c_q = np.asarray(w_state.data.qpos), np.asarray(c_state.data.qpos)
+    assert np.all(np.isfinite(w_q)) and not np.asarray(w_state.overflow).any()
+    assert np.abs(w_q[:, :3] - c_q[:, :3]).max() < 1e-3  # root position, m (measured 1.4e-4)
+    assert np.abs(w_q[:, 7:] - c_q[:, 7:]).max() < 3e-2  # joints, rad (measured 1.6e-2)
+    assert np.abs(w_q[:, 7:] - np.asarray(jax.vmap(env.reset)(keys).data.qpos)[:, 7:]).max() > 0.2  # it moved
+
+
+def test_warp_expert_solves_kick_soccer(warp_env):
+    env, params = warp_env, tok.load()
+    sr = StepRollout("kick_soccer", N_ENVS, env=env)
+    out = jax.device_get(sr.run(make_query(expert.policy, N_ENVS), params, jax.random.PRNGKey(1000)))
+    check_overflow("kick_soccer", out)
+    assert int(out["success"].sum()) >= N_ENVS - 1, out["success"]
+    assert not out["nan"].any() and not out["fell"].any()
+
+
+def test_warp_overflow_is_flagged_and_refused():
+    """One contact slot per env cannot hold two feet on the floor: every env is marked overflow, frozen,
+    and the evaluator refuses the result."""
+    env = Env("kick_soccer", physics="warp", max_envs=2, contacts_per_env=1)
+    run = make_rollout(lambda p, obs, rng: jnp.zeros((16, 66)), "kick_soccer", 2, 2, 2, env=env)
+    out = jax.device_get(run(tok.load(), jax.random.PRNGKey(0)))
+    assert out["overflow"].all() and not out["success"].any()
+    with pytest.raises(RuntimeError, match="contacts_per_env"):
+        check_overflow("kick_soccer", out)
+
+
+def test_warp_env_arguments(warp_env):
+    with pytest.raises(ValueError, match="max_envs=4"):
+        StepRollout("kick_soccer", N_ENVS + 1, env=warp_env)
+    with pytest.raises(ValueError, match="needs max_envs"):
+        Env("kick_soccer", physics="warp")
+    with pytest.raises(ValueError, match="physics must be one of"):
+        Env("kick_soccer", physics="bullet")
