@@ -154,9 +154,13 @@ class Env:
         d = mjx.make_data(self.mx) if self._data_template is None else self._data_template
         ctrl = jnp.zeros(self.sim.model.nu).at[self._aj].set(qpos[self._jq]).at[self._af].set(g1.GRIPPER_MAX)
         d = d.replace(qpos=qpos, qvel=qvel, mocap_pos=mp, mocap_quat=mq, ctrl=ctrl)
-        # kinematics (poses of bodies, geoms, sites, cameras) is all the first observation needs; the
-        # full mjx.forward here would be a second copy of the step's XLA program to compile
-        d = mjx.kinematics(self.mx, d)
+        if self.physics == "warp":
+            # Warp's kinematics leaves the camera poses (camlight) out; its forward is one cheap FFI call
+            d = mjx.forward(self.mx, d)
+        else:
+            # kinematics (poses of bodies, geoms, sites, cameras) is all the first observation needs; the
+            # full mjx.forward here would be a second copy of the step's XLA program to compile
+            d = mjx.kinematics(self.mx, d)
         f = jnp.zeros((), bool)
         return EnvState(data=d, cstate=ctl.init_state(qpos), info=info, t=jnp.zeros((), jnp.int32), success=f,
                         success_t=jnp.full((), -1, jnp.int32), fell=f, nan=f, overflow=f)

@@ -12,7 +12,9 @@ physics + render program is compiled in a background thread while the previous t
 records its compile and run seconds.
 
 ``physics`` (mjx backend): "jax" (MJX-JAX) or "warp" (MJX-Warp, envs/env.py); a warp result whose
-contacts overflowed Warp's buffers raises instead of being reported.
+contacts overflowed Warp's buffers raises instead of being reported. ``renderer``: "jax" (the ray caster
+of envs/render.py, the default) or "warp" (MuJoCo Warp's ray tracer, envs/render_warp.py; warp physics
+only).
 """
 
 from __future__ import annotations
@@ -193,7 +195,7 @@ def evaluate_tasks(tasks, policy_kind: str, *, n_envs: int, n_steps: int, exec_s
                    root_assist: float, backend: str, render_size: int, micro_batch: int, latency_steps: int,
                    num_videos: int, out_dir: Path, wam_policy=None, progress=None, log=print,
                    chunk_shape: tuple[int, ...] | None = None, compile_only: bool = False,
-                   physics: str = "jax") -> list[TaskResult]:
+                   physics: str = "jax", renderer: str = "jax") -> list[TaskResult]:
     """Evaluate ``tasks`` (names) with ``policy_kind`` (expert | random) or a ``wam_jax.policy.Policy``
     (``wam_policy``); mjx: shared policy compile + per-task physics compiled ahead of the runs in a
     background thread (see the module docstring); cpu: :func:`evaluate_task` per task.
@@ -204,8 +206,9 @@ def evaluate_tasks(tasks, policy_kind: str, *, n_envs: int, n_steps: int, exec_s
     demo`` does this while it trains; the programs do not depend on the policy)."""
     tasks = list(tasks)
     if backend == "cpu":
-        if physics != "jax":
-            raise ValueError(f"physics={physics!r} needs the mjx backend (the cpu backend steps C MuJoCo)")
+        if physics != "jax" or renderer != "jax":
+            raise ValueError(f"physics={physics!r} / renderer={renderer!r} need the mjx backend (the cpu backend "
+                             "steps C MuJoCo and draws with the JAX ray caster)")
         if wam_policy is not None:
             raise ValueError("the MotionWAM policy sees rendered images: use --run.backend mjx")
         out = []
@@ -220,6 +223,9 @@ def evaluate_tasks(tasks, policy_kind: str, *, n_envs: int, n_steps: int, exec_s
         return out
     if backend != "mjx":
         raise ValueError(f"unknown backend {backend!r}; choose auto, mjx or cpu")
+    if renderer not in ("jax", "warp") or (renderer == "warp" and physics != "warp"):
+        raise ValueError(f"renderer must be 'jax' or 'warp' (the latter with physics='warp'); got renderer="
+                         f"{renderer!r}, physics={physics!r}")
     from concurrent.futures import ThreadPoolExecutor
 
     from envs.render import Renderer
@@ -256,8 +262,14 @@ def evaluate_tasks(tasks, policy_kind: str, *, n_envs: int, n_steps: int, exec_s
         t0 = time.time()
         env = Env(get_task(name), controller, physics=physics, max_envs=n_envs)
         steps = n_steps or env.episode_steps
+        if renderer == "warp":
+            from envs.render_warp import WarpRenderer
+
+            draw = WarpRenderer.create(env, n_envs, render_size, render_size)
+        else:
+            draw = Renderer.create(env.sim.model, render_size, render_size)
         sr = StepRollout(env.task, n_envs, steps, exec_steps, env=env, latency_steps=latency_steps,
-                         renderer=Renderer.create(env.sim.model, render_size, render_size), n_video=num_videos)
+                         renderer=draw, n_video=num_videos)
         q = None if compile_only else query_for(name)
         shape = chunk_shape
         if shape is None:  # e.g. an expert: its chunk horizon from its traced output

@@ -7,10 +7,10 @@ hit gives the depth and a Lambert-shaded ``geom_rgba`` colour (plus a checker pa
 motion is visible on the floor). Meshes (the 393k-triangle G1 visual meshes) are never traced: the
 robot is seen through its primitive proxies and colliders (envs/g1.py), as the reference notes advise.
 
-The MJX-Warp batch renderer (``mjx.create_render_context`` / ``mjx.render``) is the faster path on
-NVIDIA GPUs when ``warp-lang`` is installed; :func:`warp_status` says whether it is available here. It is
-not wired into the rollout (its ``nworld`` must equal the batch and it needs the 149 MB warp wheel), so
-the evaluator and the benchmark use this renderer and print the Warp status.
+MuJoCo Warp's batch ray tracer (``mjx.create_render_context`` / ``mjx.render``) is the other renderer,
+for envs with MJX-Warp physics: envs/render_warp.py (same camera and geoms, same depth, Warp's shading;
+``--run.renderer warp`` in the evaluator, ``--renderers warp`` in the benchmark). :func:`warp_status`
+says whether it is available here; this JAX caster is the default everywhere.
 
 Shapes: ``render(data) -> (rgb uint8 (H, W, 3), depth f32 (H, W))`` per env; ``jax.vmap`` for batches.
 """
@@ -42,7 +42,7 @@ def warp_status() -> str:
             return "unavailable (this mujoco-mjx has no create_render_context); using the JAX ray caster"
     except Exception as e:  # noqa: BLE001
         return f"unavailable (mujoco.mjx import failed: {e}); using the JAX ray caster"
-    return "available (not wired into the rollout; the JAX ray caster is used)"
+    return "available (envs/render_warp.py, for warp physics; the JAX ray caster is the default)"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -24,7 +24,8 @@ written after every measurement, so a killed run still leaves its numbers.
 
 ``--physics jax,warp`` times each size with MJX-JAX and with MJX-Warp (``Env(physics="warp")``, needs
 ``warp-lang``; one warp Env sized for the largest batch). A physics that cannot run here is reported as
-such in its rows and the others still run.
+such in its rows and the others still run. ``--renderers jax,warp`` adds, for the warp physics, MuJoCo
+Warp's ray tracer (envs/render_warp.py, one per batch size) next to the JAX ray caster.
 
 Writes ``bench_mjx.json`` and ``bench_mjx.md`` (the table) into ``--out`` (a directory). Uses argparse
 only (the GPU image has no tyro). Root assist: every row carries the ``assist`` it ran with.
@@ -218,7 +219,7 @@ def table(rows, cpu, cpu_phys) -> str:
     lines = ["| physics | n_envs | rendering | control steps/s | physics steps/s | frames/s | compile s | x C MuJoCo "
              "| x C phys | assist |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
-        rend = f"{r['render']}x{r['render']}" if r["render"] else "off"
+        rend = f"{r['render']}x{r['render']} {r.get('renderer', 'jax')}" if r["render"] else "off"
         if "error" in r or "skipped" in r:
             why = r.get("error") or r.get("skipped")
             lines.append(f"| {r['physics']} | {r['n_envs']} | {rend} | {why[:80]} | | | | | | {r['assist']} |")
@@ -241,6 +242,8 @@ def main(argv=None):
     ap.add_argument("--envs", default="256,1024,4096,8192,16384")
     ap.add_argument("--render", default="both", choices=["both", "on", "off"])
     ap.add_argument("--physics", default="jax", help="comma list of MJX physics: jax, warp")
+    ap.add_argument("--renderers", default="jax",
+                    help="comma list of renderers when rendering: jax (ray caster), warp (warp physics only)")
     ap.add_argument("--steps", type=int, default=64, help="control steps per timed rollout")
     ap.add_argument("--exec-steps", type=int, default=8)
     ap.add_argument("--size", type=int, default=64, help="render resolution (square)")
@@ -266,6 +269,7 @@ def main(argv=None):
     from envs import tokenizer as tok
     from envs.env import PHYSICS, Env, warp_physics_status
     from envs.render import Renderer, warp_status
+    from envs.render_warp import WarpRenderer
     from envs.tasks.base import build_sim, get_task
 
     t_start = time.perf_counter()
@@ -298,7 +302,6 @@ def main(argv=None):
     params = tok.load()
     renderer = Renderer.create(env.sim.model, a.size, a.size)
     sizes = [int(x) for x in a.envs.split(",") if x]
-    modes = {"both": [a.size, 0], "on": [a.size], "off": [0]}[a.render]
     envs, unavailable = {"jax": env}, {}
     if "warp" in physics:
         try:
@@ -306,7 +309,15 @@ def main(argv=None):
         except Exception as e:  # noqa: BLE001 - e.g. warp-lang not installed on this machine: say so, go on
             unavailable["warp"] = f"{type(e).__name__}: {str(e)[:200]}"
             print(f"MJX-Warp physics unavailable: {unavailable['warp']}", flush=True)
-    configs = [(p, n, r) for p in physics for n in sizes for r in modes]
+    renderers = [x for x in a.renderers.split(",") if x]
+    if not renderers or any(x not in ("jax", "warp") for x in renderers):
+        ap.error(f"--renderers takes a comma list of jax, warp; got {a.renderers!r}")
+
+    def render_modes(p):  # renderer names and/or "off"; the Warp renderer draws warp envs only
+        on = [x for x in renderers if x == "jax" or p == "warp"]
+        return {"both": on + ["off"], "on": on, "off": ["off"]}[a.render]
+
+    configs = [(p, n, r) for p in physics for n in sizes for r in render_modes(p)]
     state = {"info": info, "mjx": [], "cpu": None, "cpu_physics": None, "sonic_decoder": None}
 
     def dump():
@@ -315,11 +326,14 @@ def main(argv=None):
 
     # 1. lower every program (tracing is Python: sequential), compile them concurrently in threads, and
     #    time each one as soon as it is compiled (largest sizes first: a deadline cuts the small ones)
-    configs.sort(key=lambda c: (-c[1], c[2] == 0, c[0]))
-    lowered = {}
+    configs.sort(key=lambda c: (-c[1], c[2] == "off", c[0], c[2]))
+    lowered, warp_renderers = {}, {}  # a WarpRenderer must outlive the programs that call it (its buffers)
     for p, n, r in configs:
         if p in envs:
-            lowered[(p, n, r)] = make_program(envs[p], params, n, a.steps, a.exec_steps, renderer if r else None)
+            rend = None if r == "off" else renderer
+            if r == "warp":
+                rend = warp_renderers[n] = WarpRenderer.create(envs[p], n, a.size, a.size)
+            lowered[(p, n, r)] = make_program(envs[p], params, n, a.steps, a.exec_steps, rend)
     print(f"lowered {len(lowered)} programs in {time.perf_counter() - t_start:.0f} s", flush=True)
 
     def compile_one(key):
@@ -331,7 +345,8 @@ def main(argv=None):
     futs = {k: pool.submit(compile_one, k) for k in configs if k in lowered}
     t_compile = time.perf_counter()
     for p, n, r in configs:
-        base = {"physics": p, "n_envs": n, "render": r, "assist": a.assist}
+        size = 0 if r == "off" else a.size
+        base = {"physics": p, "n_envs": n, "render": size, "renderer": r, "assist": a.assist}
         left = a.deadline_s - (time.perf_counter() - t_start)
         if p in unavailable:
             row = {**base, "error": f"unavailable: {unavailable[p]}"}
@@ -345,12 +360,12 @@ def main(argv=None):
         except Exception as e:  # noqa: BLE001 - e.g. out of memory at a large size: record, go on
             row = {**base, "error": f"compile: {type(e).__name__}: {str(e)[:300]}"}
         else:
-            print(f"compiled physics={p} n_envs={n} render={r} in {cs:.0f} s", flush=True)
+            print(f"compiled physics={p} n_envs={n} renderer={r} in {cs:.0f} s", flush=True)
             if time.perf_counter() - t_start > a.deadline_s:
                 row = {**base, "skipped": f"deadline {a.deadline_s:.0f} s reached (compiled, not timed)"}
             else:
                 try:
-                    row = {**base, **time_program(c, params, n, a.steps, a.exec_steps, r), "compile_s": cs}
+                    row = {**base, **time_program(c, params, n, a.steps, a.exec_steps, size), "compile_s": cs}
                     cost = c.cost_analysis()
                     cost = cost[0] if isinstance(cost, (list, tuple)) else cost
                     row["flops"] = float((cost or {}).get("flops", float("nan")))
@@ -366,9 +381,8 @@ def main(argv=None):
     # rendering must cost something: same size with and without rendering
     for p, n in ((p, n) for p in physics for n in sizes):
         rows = [r for r in state["mjx"] if r["physics"] == p and r["n_envs"] == n and "flops" in r]
-        on = next((r for r in rows if r["render"]), None)
         off = next((r for r in rows if not r["render"]), None)
-        if on and off:
+        for on in (r for r in rows if r["render"] and off):
             on["render_flops_extra"] = on["flops"] - off["flops"]
             if not on["flops"] > off["flops"]:
                 print(f"WARNING physics={p} n_envs={n}: the rendering program is not more expensive than the plain one "

@@ -24,6 +24,7 @@ class EvalArgs:
     checkpoint: str = ""  # a trained MotionWAM checkpoint dir: evaluate it through wam_jax.policy's sample_fn
     backend: str = "auto"  # auto (mjx on an accelerator, else cpu) | mjx | cpu (C MuJoCo, same env functions)
     physics: str = "jax"  # mjx backend: jax (MJX-JAX) | warp (MJX-Warp; needs warp-lang)
+    renderer: str = "jax"  # mjx backend: jax (JAX ray caster) | warp (MuJoCo Warp's ray tracer; warp physics)
     compile_only: bool = False  # mjx: only compile the tasks' physics + render programs (for chunks of the
     # config's motion horizon) into JAX's persistent cache (JAX_COMPILATION_CACHE_DIR) and exit
 
@@ -103,15 +104,15 @@ def main(argv=None) -> list:
                                 micro_batch=ev.policy_micro_batch, latency_steps=ev.latency_steps,
                                 num_videos=ev.num_videos, out_dir=out, log=lambda s: print(s, flush=True),
                                 chunk_shape=(ev.n_envs, m.horizon, m.action_dim), compile_only=True,
-                                physics=run.physics)
+                                physics=run.physics, renderer=run.renderer)
         return []
     results = evaluate.evaluate_tasks(tasks, run.policy, n_envs=ev.n_envs, n_steps=ev.n_steps,
                                       exec_steps=ev.exec_steps, seed=ev.seed, root_assist=ev.root_assist,
                                       backend=backend, render_size=ev.render_size, micro_batch=ev.policy_micro_batch,
                                       latency_steps=ev.latency_steps, num_videos=ev.num_videos, out_dir=out,
                                       wam_policy=pol, progress=progress, log=lambda m: print(m, flush=True),
-                                      physics=run.physics)
-    meta = {"policy": run.checkpoint or run.policy, "backend": backend, "physics": run.physics, "root_assist": ev.root_assist, "renderer": renderer,
+                                      physics=run.physics, renderer=run.renderer)
+    meta = {"policy": run.checkpoint or run.policy, "backend": backend, "physics": run.physics, "image_renderer": run.renderer, "root_assist": ev.root_assist, "renderer": renderer,
             "exec_steps": ev.exec_steps, "latency_steps": ev.latency_steps, "seed": ev.seed, "config": cfg.name,
             "n_envs": ev.n_envs, "n_steps": ev.n_steps or "episode"}
     evaluate.write_reports(results, meta, out)

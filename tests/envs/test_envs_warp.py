@@ -11,6 +11,8 @@ from envs.cpu_sim import CpuSim
 from envs.env import Env, warp_physics_status
 from envs.evaluate import check_overflow
 from envs.experts import kick_soccer as expert
+from envs.render import Renderer
+from envs.render_warp import WarpRenderer
 from envs.rollout import StepRollout, make_query, make_rollout
 
 N_ENVS = 4
@@ -31,6 +33,8 @@ def test_warp_step_follows_c_mujoco(warp_env):
     c_state = cpu.reset(keys)
     w_state = jax.jit(jax.vmap(env.reset))(keys)
     np.testing.assert_allclose(np.asarray(w_state.data.qpos), np.asarray(c_state.data.qpos), atol=1e-6)
+    # the first observation's camera pose (Warp's kinematics alone leaves cameras at the origin)
+    np.testing.assert_allclose(np.asarray(w_state.data.cam_xpos), np.stack([d.cam_xpos for d in cpu.datas]), atol=1e-5)
     obs = jax.vmap(env.observe)(w_state)
     chunk = jax.vmap(expert.policy, in_axes=(None, 0, 0))(params, obs, keys)
     step = jax.jit(jax.vmap(env.step))
@@ -71,3 +75,33 @@ def test_warp_env_arguments(warp_env):
         Env("kick_soccer", physics="warp")
     with pytest.raises(ValueError, match="physics must be one of"):
         Env("kick_soccer", physics="bullet")
+
+
+def test_warp_renderer_matches_the_jax_caster(warp_env):
+    """Same envs, same camera: Warp's ray tracer and the JAX caster give the same depth (ray length), and
+    Warp's pictures change when the robot moves."""
+    env = warp_env
+    keys = jax.random.split(jax.random.PRNGKey(5), N_ENVS)
+    states = jax.jit(jax.vmap(env.reset))(keys)
+    warp_r = WarpRenderer.create(env, N_ENVS, 32, 24)
+    render = jax.jit(warp_r.render_batch)
+    rgb, depth = (np.asarray(x) for x in render(states.data))
+    assert rgb.shape == (N_ENVS, 24, 32, 3) and rgb.dtype == np.uint8 and depth.shape == (N_ENVS, 24, 32)
+    _, jax_depth = jax.jit(Renderer.create(env.sim.model, 32, 24).render_batch)(states.data)
+    assert np.mean(np.abs(depth - np.asarray(jax_depth)) < 0.02) > 0.97
+    action = jnp.zeros((N_ENVS, 66)).at[:, 0].set(0.5)  # a token far from the standing one: the head moves
+    step = jax.jit(jax.vmap(env.step))
+    for _ in range(5):
+        states = step(states, action)
+    rgb2 = np.asarray(render(states.data)[0])
+    assert np.abs(rgb2.astype(int) - rgb.astype(int)).mean() > 1.0
+    with pytest.raises(ValueError, match="created for 4 envs"):
+        warp_r.render_batch(states.data.replace(qpos=states.data.qpos[:2]))
+    with pytest.raises(ValueError, match="physics='warp'"):
+        WarpRenderer.create(_JaxPhysicsEnv(), N_ENVS)
+
+
+class _JaxPhysicsEnv:
+    """Stands in for an MJX-JAX Env (the renderer reads only ``physics`` before refusing it)."""
+
+    physics = "jax"
