@@ -241,8 +241,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--envs", default="256,1024,4096,8192,16384")
     ap.add_argument("--render", default="both", choices=["both", "on", "off"])
-    ap.add_argument("--physics", default="jax", help="comma list of MJX physics: jax, warp")
-    ap.add_argument("--renderers", default="jax",
+    ap.add_argument("--physics", default="jax,warp", help="comma list of MJX physics: jax, warp")
+    ap.add_argument("--renderers", default="jax,warp",
                     help="comma list of renderers when rendering: jax (ray caster), warp (warp physics only)")
     ap.add_argument("--steps", type=int, default=64, help="control steps per timed rollout")
     ap.add_argument("--exec-steps", type=int, default=8)
