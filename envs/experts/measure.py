@@ -2,11 +2,13 @@
 
     python -m envs.experts.measure --task wipe_board --n 100 --seed 1000 --policy expert
     python -m envs.experts.measure --task wipe_board --n 100 --seed 1000 --policy random
+    python -m envs.experts.measure --task kick_soccer --n 100 --sim warp    # MJX-Warp physics instead
 
 Same resets and loop as ``experiments.collect --measure`` (keys ``split(PRNGKey(seed), n)``, all envs in
 one ``envs.cpu_sim.CpuSim`` batch, the policy queried every ``exec_steps`` control steps, root assist of
 the env's controller config); ``--policy random`` draws uniform FSQ tokens + gripper commands
-(``envs.experts.common.random_token_policy``). Prints one JSON line per task.
+(``envs.experts.common.random_token_policy``). ``--sim warp`` steps the same resets and policy keys with
+MJX-Warp (``Env(physics="warp")``, jitted and vmapped) instead of C MuJoCo. Prints one JSON line per task.
 """
 
 from __future__ import annotations
@@ -31,18 +33,30 @@ def policy_of(task: str, kind: str):
     return mod.policy
 
 
+SIMS = ("c", "warp")
+
+
 def run(task: str, n: int, seed: int = 1000, kind: str = "expert", exec_steps: int = 8, n_steps=None,
-        on_step=None):
+        on_step=None, sim: str = "c"):
     """Roll ``n`` envs of ``task`` to the episode limit (or until all are done); returns (summary, state).
-    ``on_step(t, obs, state)`` is called at every query (diagnostics)."""
+    ``on_step(t, obs, state)`` is called at every query (diagnostics). ``sim``: "c" (C MuJoCo, CpuSim)
+    or "warp" (MJX-Warp)."""
     from envs.cpu_sim import CpuSim
     from envs.env import Env
 
-    env = Env(task)
+    if sim not in SIMS:
+        raise ValueError(f"sim must be one of {SIMS}, got {sim!r}")
+    env = Env(task, physics="warp", max_envs=n) if sim == "warp" else Env(task)
     policy = policy_of(task, kind)
-    sim = CpuSim(env, n)
-    run.last_sim = sim  # for diagnostics (contacts of an env's MjData)
-    state = sim.reset(jax.random.split(jax.random.PRNGKey(seed), n))
+    keys = jax.random.split(jax.random.PRNGKey(seed), n)
+    if sim == "warp":
+        run.last_sim = None
+        state = jax.jit(jax.vmap(env.reset))(keys)
+        step = jax.jit(jax.vmap(env.step))
+    else:
+        cpu = run.last_sim = CpuSim(env, n)  # for diagnostics (contacts of an env's MjData)
+        state = cpu.reset(keys)
+        step = cpu.step
     obs_fn = jax.jit(jax.vmap(env.observe))
     pol = jax.jit(jax.vmap(policy, in_axes=(None, 0, 0)))
     t0 = time.time()
@@ -54,7 +68,7 @@ def run(task: str, n: int, seed: int = 1000, kind: str = "expert", exec_steps: i
             if on_step is not None:
                 on_step(t, obs, state)
             chunk = pol(env.controller.params, obs, jax.random.split(jax.random.PRNGKey(seed + 7919 * (t + 1)), n))
-        state = sim.step(state, chunk[:, t % exec_steps])
+        state = step(state, chunk[:, t % exec_steps])
         if bool(np.all(np.asarray(state.done))):
             break
     s = np.asarray(state.success)
@@ -62,7 +76,9 @@ def run(task: str, n: int, seed: int = 1000, kind: str = "expert", exec_steps: i
            "fell": int(np.asarray(state.fell).sum()), "nan": int(np.asarray(state.nan).sum()),
            "mean_t_success": float(np.asarray(state.success_t)[s].mean()) if s.any() else None,
            "failed_seeds": [int(i) for i in np.flatnonzero(~s)][:50],
-           "wall_s": round(time.time() - t0, 1), "assist": float(env.controller.cfg.assist)}
+           "wall_s": round(time.time() - t0, 1), "assist": float(env.controller.cfg.assist), "sim": sim}
+    if sim == "warp":
+        out["overflow"] = int(np.asarray(state.overflow).sum())
     return out, state
 
 
@@ -73,10 +89,11 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=1000)
     p.add_argument("--policy", default="expert", choices=("expert", "random"))
     p.add_argument("--steps", type=int, default=None, help="control steps (default: the task's episode)")
+    p.add_argument("--sim", default="c", choices=SIMS, help="c: C MuJoCo (default); warp: MJX-Warp")
     a = p.parse_args(argv)
     res = []
     for t in a.task:
-        r, _ = run(t, a.n, a.seed, a.policy, n_steps=a.steps)
+        r, _ = run(t, a.n, a.seed, a.policy, n_steps=a.steps, sim=a.sim)
         print(json.dumps(r), flush=True)
         res.append(r)
     return res
