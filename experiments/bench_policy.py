@@ -38,6 +38,8 @@ class BenchArgs:
     websocket: bool = True
     closed_loop: bool = False  # also time MJX closed-loop rollouts with this policy in the loop (envs.rollout)
     task: str = "kick_soccer"  # closed-loop task
+    physics: str = "jax"  # closed-loop physics: jax (MJX-JAX) | warp (MJX-Warp; needs warp-lang)
+    renderer: str = "jax"  # closed-loop images: jax (ray caster) | warp (MuJoCo Warp's tracer; warp physics)
     n_envs: int = 8  # closed-loop parallel envs
     n_steps: int = 32  # closed-loop control steps (50 Hz)
     exec_steps: int = 8  # control steps executed per policy query
@@ -218,12 +220,18 @@ def run_closed_loop_bench(policy, args: BenchArgs) -> dict:
     import jax
 
     from envs.env import Env
-    from envs.render import Renderer, warp_status
+    from envs.render import Renderer
+    from envs.render_warp import WarpRenderer
     from envs.rollout import make_rollout
 
-    env = Env(args.task)
+    env = Env(args.task, physics=args.physics, max_envs=args.n_envs)
     h, w, _ = policy.image_shape
-    renderer = Renderer.create(env.sim.model, width=w, height=h)
+    if args.renderer == "warp":
+        renderer = WarpRenderer.create(env, args.n_envs, width=w, height=h)
+    elif args.renderer == "jax":
+        renderer = Renderer.create(env.sim.model, width=w, height=h)
+    else:
+        raise ValueError(f"--run.renderer must be jax or warp, got {args.renderer!r}")
     fn = policy.env_policy_fn(env.task.prompt)
     mb = args.micro_batch or args.n_envs
     run = make_rollout(fn, env.task, args.n_envs, args.n_steps, args.exec_steps, env=env, renderer=renderer,
@@ -241,7 +249,8 @@ def run_closed_loop_bench(policy, args: BenchArgs) -> dict:
     return {"task": args.task, "n_envs": args.n_envs, "n_steps": args.n_steps, "exec_steps": args.exec_steps,
             "micro_batch": mb, "compile_and_first_s": first, "rollout_s": best,
             "env_steps_per_s": args.n_envs * args.n_steps / best, "policy_queries_per_s": args.n_envs * n_q / best,
-            "renderer": "jax ray caster; warp: " + warp_status(), "success_rate": float(np.mean(out["success"]))}
+            "physics": args.physics, "renderer": args.renderer, "success_rate": float(np.mean(out["success"])),
+            "overflow_envs": int(np.sum(out["overflow"]))}
 
 
 def _print(res: dict) -> None:
@@ -266,7 +275,7 @@ def _print(res: dict) -> None:
         c = res["closed_loop"]
         print(f"closed loop ({c['task']}, {c['n_envs']} envs x {c['n_steps']} steps, exec {c['exec_steps']}): "
               f"{c['env_steps_per_s']:.1f} env-steps/s, {c['policy_queries_per_s']:.1f} policy queries/s "
-              f"(compile+first {c['compile_and_first_s']:.1f} s; {c['renderer']})")
+              f"(compile+first {c['compile_and_first_s']:.1f} s; {c['physics']} physics, {c['renderer']} renderer)")
 
 
 @dataclasses.dataclass(frozen=True)
