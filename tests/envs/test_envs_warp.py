@@ -1,5 +1,5 @@
 """MJX-Warp physics (``Env(physics="warp")``, MuJoCo Warp's CPU device here): the same closed loop as
-MJX-JAX, checked against C MuJoCo, plus its buffer-overflow guard and batch limit."""
+MJX-JAX, checked against C MuJoCo, plus its buffer-overflow guard, batch limit and the Warp renderer."""
 
 import jax
 import jax.numpy as jnp
