@@ -110,7 +110,7 @@ class Env:
             import warp as wp
             from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
 
-            wp.config.quiet = True  # no line per kernel module loaded
+            wp.config.log_level = wp.LOG_WARNING  # no line per kernel module loaded (warp 1.18 has no `quiet`)
             mx = mjx.put_model(self.sim.model, impl="warp")
             # the solver's iteration cap is by design (as on MJX-JAX and C MuJoCo): warn of buffer overflows only
             warn = int(OverflowType.ALL & ~(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS))

@@ -34,6 +34,7 @@ from envs import controller as ctl
 from envs import tokenizer as tok
 from envs.env import Env
 from envs.experts import common
+from envs.render_warp import RENDERERS, create_renderer
 from envs.tasks.base import get_task, list_tasks
 
 
@@ -223,12 +224,11 @@ def evaluate_tasks(tasks, policy_kind: str, *, n_envs: int, n_steps: int, exec_s
         return out
     if backend != "mjx":
         raise ValueError(f"unknown backend {backend!r}; choose auto, mjx or cpu")
-    if renderer not in ("jax", "warp") or (renderer == "warp" and physics != "warp"):
-        raise ValueError(f"renderer must be 'jax' or 'warp' (the latter with physics='warp'); got renderer="
+    if renderer not in RENDERERS or (renderer == "warp" and physics != "warp"):  # before any compile
+        raise ValueError(f"renderer must be one of {RENDERERS} ('warp' with physics='warp'); got renderer="
                          f"{renderer!r}, physics={physics!r}")
     from concurrent.futures import ThreadPoolExecutor
 
-    from envs.render import Renderer
     from envs.rollout import StepRollout, make_query
 
     params = tok.load()
@@ -262,14 +262,9 @@ def evaluate_tasks(tasks, policy_kind: str, *, n_envs: int, n_steps: int, exec_s
         t0 = time.time()
         env = Env(get_task(name), controller, physics=physics, max_envs=n_envs)
         steps = n_steps or env.episode_steps
-        if renderer == "warp":
-            from envs.render_warp import WarpRenderer
-
-            draw = WarpRenderer.create(env, n_envs, render_size, render_size)
-        else:
-            draw = Renderer.create(env.sim.model, render_size, render_size)
         sr = StepRollout(env.task, n_envs, steps, exec_steps, env=env, latency_steps=latency_steps,
-                         renderer=draw, n_video=num_videos)
+                         renderer=create_renderer(renderer, env, n_envs, render_size, render_size),
+                         n_video=num_videos)
         q = None if compile_only else query_for(name)
         shape = chunk_shape
         if shape is None:  # e.g. an expert: its chunk horizon from its traced output

@@ -89,3 +89,16 @@ class WarpRenderer:
         depth = jnp.minimum(z * jnp.asarray(self.inv_cos, jnp.float32), FAR)
         rgb = jnp.round(jnp.clip(rgb, 0.0, 1.0) * 255.0).astype(jnp.uint8)
         return rgb, jnp.where(z > 0, depth, FAR)
+
+
+RENDERERS = ("jax", "warp")
+
+
+def create_renderer(kind: str, env, n_envs: int, width: int, height: int):
+    """The egocentric renderer named ``kind`` for ``n_envs`` envs of ``env``: "jax" (envs.render.Renderer,
+    any physics, any batch) or "warp" (:class:`WarpRenderer`, warp physics, exactly ``n_envs``)."""
+    if kind == "warp":
+        return WarpRenderer.create(env, n_envs, width, height)
+    if kind == "jax":
+        return Renderer.create(env.sim.model, width, height)
+    raise ValueError(f"renderer must be one of {RENDERERS}, got {kind!r}")

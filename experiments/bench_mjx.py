@@ -269,7 +269,7 @@ def main(argv=None):
     from envs import tokenizer as tok
     from envs.env import PHYSICS, Env, warp_physics_status
     from envs.render import Renderer, warp_status
-    from envs.render_warp import WarpRenderer
+    from envs.render_warp import RENDERERS, create_renderer
     from envs.tasks.base import build_sim, get_task
 
     t_start = time.perf_counter()
@@ -310,8 +310,8 @@ def main(argv=None):
             unavailable["warp"] = f"{type(e).__name__}: {str(e)[:200]}"
             print(f"MJX-Warp physics unavailable: {unavailable['warp']}", flush=True)
     renderers = [x for x in a.renderers.split(",") if x]
-    if not renderers or any(x not in ("jax", "warp") for x in renderers):
-        ap.error(f"--renderers takes a comma list of jax, warp; got {a.renderers!r}")
+    if not renderers or any(x not in RENDERERS for x in renderers):
+        ap.error(f"--renderers takes a comma list of {RENDERERS}, got {a.renderers!r}")
 
     def render_modes(p):  # renderer names and/or "off"; the Warp renderer draws warp envs only
         on = [x for x in renderers if x == "jax" or p == "warp"]
@@ -330,9 +330,9 @@ def main(argv=None):
     lowered, warp_renderers = {}, {}  # a WarpRenderer must outlive the programs that call it (its buffers)
     for p, n, r in configs:
         if p in envs:
-            rend = None if r == "off" else renderer
+            rend = None if r == "off" else renderer  # one JAX caster serves every size
             if r == "warp":
-                rend = warp_renderers[n] = WarpRenderer.create(envs[p], n, a.size, a.size)
+                rend = warp_renderers[n] = create_renderer("warp", envs[p], n, a.size, a.size)
             lowered[(p, n, r)] = make_program(envs[p], params, n, a.steps, a.exec_steps, rend)
     print(f"lowered {len(lowered)} programs in {time.perf_counter() - t_start:.0f} s", flush=True)
 

@@ -220,18 +220,12 @@ def run_closed_loop_bench(policy, args: BenchArgs) -> dict:
     import jax
 
     from envs.env import Env
-    from envs.render import Renderer
-    from envs.render_warp import WarpRenderer
+    from envs.render_warp import create_renderer
     from envs.rollout import make_rollout
 
     env = Env(args.task, physics=args.physics, max_envs=args.n_envs)
     h, w, _ = policy.image_shape
-    if args.renderer == "warp":
-        renderer = WarpRenderer.create(env, args.n_envs, width=w, height=h)
-    elif args.renderer == "jax":
-        renderer = Renderer.create(env.sim.model, width=w, height=h)
-    else:
-        raise ValueError(f"--run.renderer must be jax or warp, got {args.renderer!r}")
+    renderer = create_renderer(args.renderer, env, args.n_envs, w, h)
     fn = policy.env_policy_fn(env.task.prompt)
     mb = args.micro_batch or args.n_envs
     run = make_rollout(fn, env.task, args.n_envs, args.n_steps, args.exec_steps, env=env, renderer=renderer,

@@ -12,7 +12,7 @@ from envs.env import Env, warp_physics_status
 from envs.evaluate import check_overflow
 from envs.experts import kick_soccer as expert
 from envs.render import Renderer
-from envs.render_warp import WarpRenderer
+from envs.render_warp import WarpRenderer, create_renderer
 from envs.rollout import StepRollout, make_query, make_rollout
 
 N_ENVS = 4
@@ -75,6 +75,9 @@ def test_warp_env_arguments(warp_env):
         Env("kick_soccer", physics="warp")
     with pytest.raises(ValueError, match="physics must be one of"):
         Env("kick_soccer", physics="bullet")
+    with pytest.raises(ValueError, match="renderer must be one of"):
+        create_renderer("opengl", warp_env, N_ENVS, 8, 8)
+    assert isinstance(create_renderer("jax", warp_env, N_ENVS, 8, 8), Renderer)
 
 
 def test_warp_renderer_matches_the_jax_caster(warp_env):
