@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 
 from envs import tokenizer as tok
+from envs.cpu_sim import CpuSim
 from envs.env import Env
 from envs.experts import kick_soccer as expert
 from envs.render import Renderer
-from envs.rollout import StepRollout, make_query, make_rollout
+from envs.rollout import StepRollout, host_reset, make_query, make_rollout
 
 N_ENVS = 3
 
@@ -71,6 +72,21 @@ def test_step_rollout_matches_fused_rollout(setup):
     bad = jax.device_get(sr.run(query, params, jax.random.PRNGKey(0), poison=jnp.array([False, True, False])))
     assert bad["nan"].tolist() == [False, True, False]
     np.testing.assert_allclose(bad["final_root"][[0, 2]], clean["final_root"][[0, 2]], atol=1e-5)
+
+
+def test_reset_has_c_mujocos_bias_forces(setup):
+    """The first control step's gravity feedforward: both MJX resets (jitted, host) give the qfrc_bias
+    and camera pose that C MuJoCo's mj_forward gives CpuSim."""
+    env = setup[0]
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    cpu = CpuSim(env, 2)
+    cpu.reset(keys)
+    want = np.stack([d.qfrc_bias for d in cpu.datas])
+    assert np.abs(want).max() > 100  # gravity on the legs: a zero vector would fail below
+    for state in (jax.jit(jax.vmap(env.reset))(keys), host_reset(env, keys)):
+        np.testing.assert_allclose(np.asarray(state.data.qfrc_bias), want, atol=1e-3)
+        np.testing.assert_allclose(np.asarray(state.data.cam_xpos), np.stack([d.cam_xpos for d in cpu.datas]),
+                                   atol=1e-5)
 
 
 def test_make_query_shares_one_compile_across_observation_layouts():
