@@ -66,13 +66,15 @@ def resolve_task(task) -> Task:
     raise TypeError(f"task must be a task name (str) or an envs.tasks.base.Task, got {type(task).__name__}")
 
 
-def reset_bias_forces(mx, d):
-    """``d.qfrc_bias`` (nv,) from the poses of ``mjx.kinematics``: the composite inertias, the velocity
-    terms and the recursive Newton-Euler pass of ``mjx.forward`` without collision, constraints or the
-    solver (MJX-JAX); the same values as C MuJoCo's ``mj_forward``."""
+def reset_forward(mx, d):
+    """The part of ``mjx.forward`` (MJX-JAX) a reset needs, without collision, constraints or the solver:
+    poses (kinematics), composite inertias, the camera pose (camlight: the first frame) and ``qfrc_bias``
+    (nv,) by recursive Newton-Euler (the first control step's gravity feedforward). Same values as C
+    MuJoCo's ``mj_forward`` gives these fields."""
     from mujoco import mjx
 
-    return mjx.rne(mx, mjx.com_vel(mx, mjx.com_pos(mx, d)))
+    d = mjx.camlight(mx, mjx.com_pos(mx, mjx.kinematics(mx, d)))
+    return mjx.rne(mx, mjx.com_vel(mx, d))
 
 
 def warp_physics_status() -> str:
@@ -167,11 +169,8 @@ class Env:
             # Warp's kinematics leaves the camera poses (camlight) out; its forward is one cheap FFI call
             d = mjx.forward(self.mx, d)
         else:
-            # the first observation needs the poses (kinematics, then camlight: kinematics leaves the
-            # camera at the world origin) and the first control step the bias forces (the controller's
-            # gravity feedforward), as C MuJoCo's mj_forward gives CpuSim; the full mjx.forward here
-            # would be a second copy of the step's XLA program to compile
-            d = reset_bias_forces(self.mx, mjx.camlight(self.mx, mjx.kinematics(self.mx, d)))
+            # the full mjx.forward here would be a second copy of the step's XLA program to compile
+            d = reset_forward(self.mx, d)
         f = jnp.zeros((), bool)
         return EnvState(data=d, cstate=ctl.init_state(qpos), info=info, t=jnp.zeros((), jnp.int32), success=f,
                         success_t=jnp.full((), -1, jnp.int32), fell=f, nan=f, overflow=f)

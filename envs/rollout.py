@@ -206,8 +206,8 @@ def make_query(policy_fn, n_envs: int, micro_batch: int | None = None, obs_keys:
 def host_reset(env: Env, rngs, mj_model=None) -> EnvState:
     """Batched reset without an MJX kinematics program: the env's pure randomised ``reset_arrays``
     (jitted, vmapped), then ``mj_kinematics``, the camera pose and the bias forces on C MuJoCo and
-    ``mjx.put_data`` per env, stacked. Same state as ``jax.vmap(env.reset)(rngs)`` up to float32 rounding of the kinematics. A warp Env
-    resets with ``jax.vmap(env.reset)`` (its contact buffers are shared by the batch, not stackable)."""
+    ``mjx.put_data`` per env, stacked. Same state as ``jax.vmap(env.reset)(rngs)`` up to float32 rounding
+    of the kinematics. A warp Env resets with ``jax.vmap(env.reset)`` (its contact buffers are shared by the batch, not stackable)."""
     if env.physics == "warp":
         return jax.jit(jax.vmap(env.reset))(rngs)
     import mujoco
@@ -226,9 +226,11 @@ def host_reset(env: Env, rngs, mj_model=None) -> EnvState:
         d.ctrl[:] = 0.0
         d.ctrl[r.act_joints] = qpos[i][r.qpos_joints]
         d.ctrl[r.act_fingers] = g1.GRIPPER_MAX
+        # mj_forward's order: poses, composite inertias, the camera pose (mj_kinematics leaves it at the
+        # origin: the first frame), then the bias forces (the first control step's feedforward), as Env.reset
         mujoco.mj_kinematics(m, d)
-        mujoco.mj_camlight(m, d)  # the first frame's camera pose: mj_kinematics leaves it at the origin
-        mujoco.mj_comPos(m, d)  # then the bias forces for the first control step, as Env.reset
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_camlight(m, d)
         mujoco.mj_comVel(m, d)
         mujoco.mj_rne(m, d, 0, d.qfrc_bias)
         datas.append(mjx.put_data(m, d))
