@@ -74,7 +74,7 @@ def test_step_rollout_matches_fused_rollout(setup):
     np.testing.assert_allclose(bad["final_root"][[0, 2]], clean["final_root"][[0, 2]], atol=1e-5)
 
 
-def test_reset_has_c_mujocos_bias_forces(setup):
+def test_reset_has_c_mujocos_camera_pose_and_bias_forces(setup):
     """The first control step's gravity feedforward: both MJX resets (jitted, host) give the qfrc_bias
     and camera pose that C MuJoCo's mj_forward gives CpuSim."""
     env = setup[0]
