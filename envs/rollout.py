@@ -207,7 +207,8 @@ def host_reset(env: Env, rngs, mj_model=None) -> EnvState:
     """Batched reset without an MJX kinematics program: the env's pure randomised ``reset_arrays``
     (jitted, vmapped), then ``mj_kinematics``, the camera pose and the bias forces on C MuJoCo and
     ``mjx.put_data`` per env, stacked. Same state as ``jax.vmap(env.reset)(rngs)`` up to float32 rounding
-    of the kinematics. A warp Env resets with ``jax.vmap(env.reset)`` (its contact buffers are shared by the batch, not stackable)."""
+    of the kinematics. A warp Env resets with ``jax.vmap(env.reset)`` (its contact buffers are shared by
+    the batch, not stackable)."""
     if env.physics == "warp":
         return jax.jit(jax.vmap(env.reset))(rngs)
     import mujoco

@@ -75,8 +75,9 @@ def test_step_rollout_matches_fused_rollout(setup):
 
 
 def test_reset_has_c_mujocos_camera_pose_and_bias_forces(setup):
-    """The first control step's gravity feedforward: both MJX resets (jitted, host) give the qfrc_bias
-    and camera pose that C MuJoCo's mj_forward gives CpuSim."""
+    """The first frame's camera pose and the first control step's gravity feedforward: both MJX resets
+    (jitted, host) give the cam_xpos and qfrc_bias that C MuJoCo's mj_forward gives CpuSim (kinematics
+    alone left the camera at the world origin and qfrc_bias at zero)."""
     env = setup[0]
     keys = jax.random.split(jax.random.PRNGKey(3), 2)
     cpu = CpuSim(env, 2)
