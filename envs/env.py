@@ -16,6 +16,13 @@ preallocates its contact buffer for the whole batch (``naconmax`` = ``max_envs``
 shared by all envs, not per env) and ``constraints_per_env`` constraint rows per env, so a warp Env is
 built for at most ``max_envs`` envs; :meth:`Env.check_batch` says so before a bigger batch is stepped.
 
+Children of mocap bodies (wipe_board's ink patches, retrieve_item's drawer, do_laundry's door): MJX-JAX's
+kinematics (mujoco-mjx 3.17) poses every body from its parent's frame and only then overwrites the mocap
+bodies' own poses with ``mocap_pos`` / ``mocap_quat``, so their children stay where the model file put the
+mocap body, not where the reset moved it (C MuJoCo and MuJoCo Warp move them along). With physics "jax",
+:meth:`Env.physics_model` therefore copies each env's mocap poses into the model's ``body_pos`` /
+``body_quat`` of those bodies before every step and reset: exact (the same poses C MuJoCo computes).
+
 ``CpuSim`` (envs/cpu_sim.py) runs the same task, reset, controller and predicates on C MuJoCo.
 """
 
@@ -132,6 +139,13 @@ class Env:
         else:
             self.mx = mjx.put_model(self.sim.model)
             self._data_template = None
+        m = self.sim.model
+        mocap_bodies = np.flatnonzero(m.body_mocapid >= 0)
+        has_children = any(m.body_parentid[b] != 0 and m.body_mocapid[m.body_rootid[b]] >= 0
+                            for b in range(m.nbody))
+        # (body ids, their mocap slots) of the mocap bodies whose children MJX-JAX would leave behind
+        self._mocap_parents = ((jnp.asarray(mocap_bodies), jnp.asarray(m.body_mocapid[mocap_bodies]))
+                               if physics == "jax" and has_children else None)
         r = self.sim.robot
         self._jq, self._jv = jnp.asarray(r.qpos_joints), jnp.asarray(r.qvel_joints)
         self._aj, self._af = jnp.asarray(r.act_joints), jnp.asarray(r.act_fingers)
@@ -170,10 +184,22 @@ class Env:
             d = mjx.forward(self.mx, d)
         else:
             # the full mjx.forward here would be a second copy of the step's XLA program to compile
-            d = reset_forward(self.mx, d)
+            d = reset_forward(self.physics_model(d), d)
         f = jnp.zeros((), bool)
         return EnvState(data=d, cstate=ctl.init_state(qpos), info=info, t=jnp.zeros((), jnp.int32), success=f,
                         success_t=jnp.full((), -1, jnp.int32), fell=f, nan=f, overflow=f)
+
+    def physics_model(self, d):
+        """The MJX model to step ``d`` (one env) with: ``self.mx``, or on MJX-JAX in a scene with children
+        of mocap bodies, ``self.mx`` with those bodies' ``body_pos`` / ``body_quat`` set to ``d``'s mocap
+        poses (module docstring), so that their children move with them as in C MuJoCo."""
+        if self._mocap_parents is None:
+            return self.mx
+        bodies, slots = self._mocap_parents
+        quat = d.mocap_quat[slots]
+        quat = quat / jnp.linalg.norm(quat, axis=-1, keepdims=True)  # as kinematics normalises mocap_quat
+        return self.mx.replace(body_pos=self.mx.body_pos.at[bodies].set(d.mocap_pos[slots]),
+                               body_quat=self.mx.body_quat.at[bodies].set(quat))
 
     def check_batch(self, n_envs: int) -> None:
         """Raise if ``n_envs`` envs cannot be stepped together by this Env (a warp Env's ``max_envs``)."""
@@ -203,12 +229,13 @@ class Env:
         d0 = state.data
         ctrl, cs = self.controller_targets(state.cstate, action, d0.qpos, d0.qfrc_bias)
         pelvis = self.sim.robot.pelvis_body
+        mx = self.physics_model(d0)  # mocap poses do not change within a step
 
         def sub(carry, _):
             d, over = carry
             w = self.root_wrench(cs, d.qpos, d.qvel)
             d = d.replace(xfrc_applied=d.xfrc_applied.at[pelvis].set(w))
-            d = mjx.step(self.mx, d)
+            d = mjx.step(mx, d)
             return (d, over | self._overflowed(d)), None
 
         (d, over), _ = jax.lax.scan(sub, (d0.replace(ctrl=ctrl), jnp.zeros((), bool)), None, length=g1.N_SUBSTEPS)

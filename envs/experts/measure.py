@@ -33,14 +33,14 @@ def policy_of(task: str, kind: str):
     return mod.policy
 
 
-SIMS = ("c", "warp")
+SIMS = ("c", "warp", "jax")
 
 
 def run(task: str, n: int, seed: int = 1000, kind: str = "expert", exec_steps: int = 8, n_steps=None,
         on_step=None, sim: str = "c"):
     """Roll ``n`` envs of ``task`` to the episode limit (or until all are done); returns (summary, state).
     ``on_step(t, obs, state)`` is called at every query (diagnostics). ``sim``: "c" (C MuJoCo, CpuSim)
-    or "warp" (MJX-Warp)."""
+    , "warp" (MJX-Warp) or "jax" (MJX-JAX, the ``mjx`` backend's default physics)."""
     from envs.cpu_sim import CpuSim
     from envs.env import Env
 
@@ -49,7 +49,7 @@ def run(task: str, n: int, seed: int = 1000, kind: str = "expert", exec_steps: i
     env = Env(task, physics="warp", max_envs=n) if sim == "warp" else Env(task)
     policy = policy_of(task, kind)
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
-    if sim == "warp":
+    if sim in ("warp", "jax"):
         run.last_sim = None
         state = jax.jit(jax.vmap(env.reset))(keys)
         step = jax.jit(jax.vmap(env.step))
@@ -89,7 +89,8 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=1000)
     p.add_argument("--policy", default="expert", choices=("expert", "random"))
     p.add_argument("--steps", type=int, default=None, help="control steps (default: the task's episode)")
-    p.add_argument("--sim", default="c", choices=SIMS, help="c: C MuJoCo (default); warp: MJX-Warp")
+    p.add_argument("--sim", default="c", choices=SIMS,
+                   help="c: C MuJoCo (default); warp: MJX-Warp; jax: MJX-JAX")
     a = p.parse_args(argv)
     res = []
     for t in a.task:
