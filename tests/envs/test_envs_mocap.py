@@ -21,13 +21,12 @@ def wipe():
     env = Env("wipe_board")
     cpu = CpuSim(env, len(KEYS))
     cpu.reset(KEYS)
-    return env, cpu
+    want = np.stack([d.geom_xpos for d in cpu.datas])  # C MuJoCo's geom poses after the same resets
+    return env, want, jax.jit(jax.vmap(env.reset))(KEYS)
 
 
 def test_reset_places_mocap_children_where_c_mujoco_does(wipe):
-    env, cpu = wipe
-    want = np.stack([d.geom_xpos for d in cpu.datas])
-    state = jax.jit(jax.vmap(env.reset))(KEYS)
+    env, want, state = wipe
     np.testing.assert_allclose(np.asarray(state.data.geom_xpos), want, atol=1e-5)
     # the unpatched model leaves the patches behind by the reset's board offset (centimetres): the
     # comparison above would fail without Env.physics_model
@@ -37,9 +36,7 @@ def test_reset_places_mocap_children_where_c_mujoco_does(wipe):
 
 
 def test_step_hands_mjx_the_model_with_this_envs_mocap_poses(wipe, monkeypatch):
-    env, cpu = wipe
-    want = np.stack([d.geom_xpos for d in cpu.datas])
-    state = jax.jit(jax.vmap(env.reset))(KEYS)
+    env, want, state = wipe
     # a stand-in for mjx.step: kinematics only (positions are unchanged by the physics it skips)
     monkeypatch.setattr(mjx, "step", lambda m, d: mjx.kinematics(m, d))
     out = jax.jit(jax.vmap(env.step))(state, jnp.zeros((len(KEYS), 66)))
