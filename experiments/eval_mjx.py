@@ -66,6 +66,13 @@ def main(argv=None) -> list:
 
     cfg, run = _parse(argv)
     ev = cfg.eval
+    if (run.backend == "mjx" or (run.backend == "auto" and run.checkpoint)) and run.physics == "jax" \
+            and ev.n_envs >= 8:
+        from envs.cpu_threads import pin_one_core_for_cpu_jax
+
+        if pin_one_core_for_cpu_jax():
+            print("MJX-JAX on CPU with >= 8 envs: pinned to one core (envs/cpu_threads.py: jaxlib's batched CPU "
+                  "Cholesky can hang a larger thread pool)", flush=True)
     backend = run.backend
     if backend == "auto":
         backend = "mjx" if jax.default_backend() != "cpu" or run.checkpoint else "cpu"

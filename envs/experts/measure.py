@@ -11,20 +11,15 @@ the env's controller config); ``--policy random`` draws uniform FSQ tokens + gri
 MJX-Warp (``Env(physics="warp")``, jitted and vmapped) instead of C MuJoCo; ``--sim jax`` with MJX-JAX.
 Prints one JSON line per task.
 
-``--sim jax`` on a CPU-only machine pins the process to one core before JAX starts: jaxlib 0.10's CPU
-Cholesky (the MJX-JAX mass-matrix and Newton factorisations, batched by vmap) splits a batch of 8 or more
-envs into tasks on XLA's intra-op thread pool and waits for them from a pool thread; two such waits at once
-take every thread of a 2-core pool and the process hangs at 0 % CPU (seen on retrieve_item and do_laundry
-at 8 and 20 envs; 4 envs stay below the split). A pool of one thread runs every batch inline.
+``--sim jax`` on a CPU-only machine pins the process to one core before JAX starts
+(``envs.cpu_threads``: jaxlib's batched CPU Cholesky can otherwise hang a 2-core machine).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import importlib.util
 import json
-import os
 import time
 
 import jax
@@ -91,21 +86,9 @@ def run(task: str, n: int, seed: int = 1000, kind: str = "expert", exec_steps: i
     return out, state
 
 
-def pin_one_core_for_cpu_jax() -> bool:
-    """Before JAX starts on a machine without a CUDA plugin (or with JAX_PLATFORMS=cpu): restrict this process
-    to one CPU so XLA's intra-op pool has one thread (module docstring). Returns whether it pinned."""
-    from jax._src import xla_bridge
-
-    cuda = any(importlib.util.find_spec(f"jax_cuda{v}_plugin") for v in (12, 13))
-    if (cuda and os.environ.get("JAX_PLATFORMS", "") != "cpu") or not hasattr(os, "sched_setaffinity"):
-        return False
-    if xla_bridge.backends_are_initialized():
-        raise RuntimeError("pin_one_core_for_cpu_jax must run before JAX creates its CPU client")
-    os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-    return True
-
-
 def main(argv=None):
+    from envs.cpu_threads import pin_one_core_for_cpu_jax
+
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--task", nargs="+", required=True)
     p.add_argument("--n", type=int, default=100)
@@ -116,8 +99,8 @@ def main(argv=None):
                    help="c: C MuJoCo (default); warp: MJX-Warp; jax: MJX-JAX")
     a = p.parse_args(argv)
     if a.sim == "jax" and pin_one_core_for_cpu_jax():
-        print("--sim jax on CPU: pinned to one core (jaxlib's batched CPU Cholesky can deadlock a larger "
-              "intra-op pool; see the module docstring)", flush=True)
+        print("--sim jax on CPU: pinned to one core (envs/cpu_threads.py: jaxlib's batched CPU Cholesky can "
+              "hang a larger pool)", flush=True)
     res = []
     for t in a.task:
         r, _ = run(t, a.n, a.seed, a.policy, n_steps=a.steps, sim=a.sim)
