@@ -70,9 +70,14 @@ def main(argv=None) -> list:
             and ev.n_envs >= 8:
         from envs.cpu_threads import pin_one_core_for_cpu_jax
 
-        if pin_one_core_for_cpu_jax():
-            print("MJX-JAX on CPU with >= 8 envs: pinned to one core (envs/cpu_threads.py: jaxlib's batched CPU "
-                  "Cholesky can hang a larger thread pool)", flush=True)
+        try:
+            if pin_one_core_for_cpu_jax():
+                print("MJX-JAX on CPU with >= 8 envs: pinned to one core (envs/cpu_threads.py: jaxlib's batched "
+                      "CPU Cholesky can hang a larger thread pool)", flush=True)
+        except RuntimeError:  # called in a process whose JAX already runs: it can no longer be pinned
+            print("WARNING: MJX-JAX on CPU with >= 8 envs in a process whose JAX has started: not pinned to one "
+                  "core, and jaxlib's batched CPU Cholesky may hang (envs/cpu_threads.py); run eval_mjx as its "
+                  "own process or with `taskset -c 0`", flush=True)
     backend = run.backend
     if backend == "auto":
         backend = "mjx" if jax.default_backend() != "cpu" or run.checkpoint else "cpu"

@@ -43,8 +43,8 @@ SIMS = ("c", "warp", "jax")
 def run(task: str, n: int, seed: int = 1000, kind: str = "expert", exec_steps: int = 8, n_steps=None,
         on_step=None, sim: str = "c"):
     """Roll ``n`` envs of ``task`` to the episode limit (or until all are done); returns (summary, state).
-    ``on_step(t, obs, state)`` is called at every query (diagnostics). ``sim``: "c" (C MuJoCo, CpuSim)
-    , "warp" (MJX-Warp) or "jax" (MJX-JAX, the ``mjx`` backend's default physics)."""
+    ``on_step(t, obs, state)`` is called at every query (diagnostics). ``sim``: "c" (C MuJoCo, CpuSim),
+    "warp" (MJX-Warp) or "jax" (MJX-JAX, the ``mjx`` backend's default physics)."""
     from envs.cpu_sim import CpuSim
     from envs.env import Env
 
