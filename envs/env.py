@@ -141,8 +141,7 @@ class Env:
             self._data_template = None
         m = self.sim.model
         mocap_bodies = np.flatnonzero(m.body_mocapid >= 0)
-        has_children = any(m.body_parentid[b] != 0 and m.body_mocapid[m.body_rootid[b]] >= 0
-                            for b in range(m.nbody))
+        has_children = bool(np.any((m.body_parentid != 0) & (m.body_mocapid[m.body_rootid] >= 0)))
         # (body ids, their mocap slots) of the mocap bodies whose children MJX-JAX would leave behind
         self._mocap_parents = ((jnp.asarray(mocap_bodies), jnp.asarray(m.body_mocapid[mocap_bodies]))
                                if physics == "jax" and has_children else None)
