@@ -137,6 +137,9 @@ class Env:
             self._data_template = mjx.make_data(self.sim.model, impl="warp", naconmax=max_envs * contacts_per_env,
                                                 njmax=constraints_per_env)
         else:
+            from envs import mjx_contacts
+
+            mjx_contacts.install()  # one constraint per contact point (envs/mjx_contacts.py)
             self.mx = mjx.put_model(self.sim.model)
             self._data_template = None
         m = self.sim.model

@@ -1,0 +1,65 @@
+"""One contact per point on MJX-JAX: drop the repeated points its multi-point colliders pad with.
+
+mujoco-mjx 3.17's ``box_box`` (and ``convex_convex``, which shares its manifold code) always returns 4
+contacts per overlapping pair. When the clipped face gives fewer distinct points (a pad corner on a
+grip, a box edge on a face), ``_manifold_points`` picks the same point several times, and each copy
+becomes its own constraint: one C MuJoCo contact turns into up to 4 identical ones, a contact 2-4x
+stiffer and with 2-4x the friction capacity. (``plane_convex`` already masks its repeats; the box
+manifold does not.) Measured on Lift Basket's grasp: 1-2 C contacts between a finger pad and a grip
+came out as 4 MJX-JAX ones at the same position and depth, the basket's accelerations differed by up
+to 2x, and the expert solved 7-10 / 20 resets on MJX-JAX against 19 / 20 on C.
+
+``install()`` wraps every multi-contact collider in MJX-JAX's function table so that, within each
+geom pair's block of contacts, a point equal to an earlier active point of the same block is made
+inactive (``dist`` = 1 m, as ``plane_convex`` does). Distinct points are untouched, so pairs without
+repeats give bit-identical contacts. Applied process-wide (MJX-JAX looks the table up at trace time),
+idempotent, and before any ``mjx.step`` is traced: ``envs.env.Env`` calls it.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from mujoco.mjx._src import collision_driver
+
+INACTIVE_DIST = 1.0  # metres: far beyond any margin, so the contact makes no constraint force
+
+
+def unique_points(dist, pos, ncon: int):
+    """Marks repeated points inactive within each pair's block of ``ncon`` contacts.
+
+    dist: (P * ncon,), pos: (P * ncon, 3) as a collider returns them (pairs concatenated). Returns the new
+    dist: a contact keeps its distance unless an earlier contact of the same block is active and sits at
+    exactly the same position."""
+    d = dist.reshape(-1, ncon)
+    p = pos.reshape(-1, ncon, 3)
+    active = d < INACTIVE_DIST
+    same = jnp.all(p[:, :, None, :] == p[:, None, :, :], axis=-1)  # (P, i, j)
+    earlier = jnp.tril(jnp.ones((ncon, ncon), bool), k=-1)  # j < i
+    repeat = jnp.any(same & earlier & active[:, None, :], axis=-1)
+    return jnp.where(repeat, INACTIVE_DIST, d).reshape(dist.shape)
+
+
+def _unique_collider(fn):
+    ncon = fn.ncon
+
+    def collide(m, d, key, geom):
+        dist, pos, frame = fn(m, d, key, geom)
+        return unique_points(dist, pos, ncon), pos, frame
+
+    collide.ncon = ncon
+    collide.unique_points = True
+    return collide
+
+
+def install() -> None:
+    """Wraps MJX-JAX's multi-contact colliders (idempotent)."""
+    table = collision_driver._COLLISION_FUNC
+    for types, fn in list(table.items()):
+        if getattr(fn, "ncon", 1) > 1 and not getattr(fn, "unique_points", False):
+            table[types] = _unique_collider(fn)
+
+
+def installed() -> bool:
+    """True when every multi-contact collider of MJX-JAX drops repeated points."""
+    return all(getattr(fn, "unique_points", False) for fn in collision_driver._COLLISION_FUNC.values()
+               if getattr(fn, "ncon", 1) > 1)
