@@ -33,5 +33,13 @@ def pin_one_core_for_cpu_jax() -> bool:
     if xla_bridge.backends_are_initialized():
         raise RuntimeError("pin_one_core_for_cpu_jax must run before JAX creates its CPU client (any jax "
                            "computation, jax.devices() or jax.default_backend() creates it)")
-    os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    os.sched_setaffinity(0, {pinned_core()})
     return True
+
+
+def pinned_core() -> int:
+    """The core to pin this process to: one of the allowed cores chosen by process id, so that pinned
+    processes started side by side (two ``measure --sim jax`` runs) spread over the cores instead of all
+    sharing the first one."""
+    cores = sorted(os.sched_getaffinity(0))
+    return cores[os.getpid() % len(cores)]

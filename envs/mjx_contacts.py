@@ -48,6 +48,7 @@ def _unique_collider(fn):
 
     collide.ncon = ncon
     collide.unique_points = True
+    collide.raw = fn
     return collide
 
 

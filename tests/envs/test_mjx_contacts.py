@@ -86,3 +86,14 @@ def test_install_is_idempotent():
     mjx_contacts.install()
     assert collision_driver._COLLISION_FUNC[(GeomType.BOX, GeomType.BOX)] is fn
     assert fn.ncon == 4
+
+
+def test_env_installs_it(monkeypatch):
+    """``Env`` (MJX-JAX physics) installs the patch before it builds its MJX model."""
+    from envs.env import Env
+
+    for types, fn in list(collision_driver._COLLISION_FUNC.items()):
+        monkeypatch.setitem(collision_driver._COLLISION_FUNC, types, getattr(fn, "raw", fn))
+    assert not mjx_contacts.installed()
+    Env("pnp_bottle")
+    assert mjx_contacts.installed()
