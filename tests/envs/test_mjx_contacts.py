@@ -97,3 +97,34 @@ def test_env_installs_it(monkeypatch):
     assert not mjx_contacts.installed()
     Env("pnp_bottle")
     assert mjx_contacts.installed()
+
+
+def test_contact_check_report():
+    """envs.contact_check on the three pad poses: same pair on both engines, no repeats once installed,
+    and the corner's depth difference (MJX-JAX's own approximation) reported."""
+    from envs import contact_check
+
+    models = [_model(n) for n in POSES]
+    m = models[0][0]
+    datas = []
+    for _, d in models:  # one model (the pose lives in qpos), three states
+        dd = mujoco.MjData(m)
+        dd.qpos[:] = d.qpos
+        datas.append(dd)
+    r = contact_check.compare(m, datas, batch=4)
+    assert r["states"] == 3
+    s = r["pairs"]["base|pad"]
+    assert (s["c_states"], s["mjx_states"], s["missed"], s["extra"], s["repeats"]) == (3, 3, 0, 0, 0)
+    assert 1.0 < s["depth_diff_mm"] < 1.5
+    assert "base|pad" in contact_check.table(r)
+
+
+def test_contact_check_counts_repeats():
+    from envs import contact_check
+
+    names = ["a", "b", "c"]
+    geom = np.array([[0, 1], [0, 1], [0, 2], [1, 2]])
+    dist = np.array([-1e-3, -1e-3, -2e-3, 1.0])
+    pos = np.array([[0.0, 0, 0], [0, 0, 0], [0, 0, 0], [1, 1, 1]])
+    pairs, rep = contact_check._pairs_mjx(geom, dist, pos, names)
+    assert pairs == {("a", "b"): -1e-3, ("a", "c"): -2e-3} and rep == {("a", "b")}
