@@ -7,8 +7,8 @@ same resets), taken at every policy query. Each state is collided by ``mujoco.mj
 jitted, vmapped ``mjx.forward`` (MJX-JAX, with ``envs.mjx_contacts`` installed as ``Env`` does), and
 per geom pair the report counts the states where
 
-* ``missed``: C has contacts of the pair, MJX-JAX none;
-* ``extra``: MJX-JAX has contacts of the pair, C none;
+* ``missed``: C has contacts of the pair deeper than ``tol`` (0.05 mm), MJX-JAX none;
+* ``extra``: MJX-JAX has contacts of the pair deeper than ``tol``, C none;
 * ``repeats``: MJX-JAX has two active contacts of the pair at the same point (one C contact counted
   several times: the fault ``envs.mjx_contacts`` removes);
 
@@ -51,11 +51,15 @@ def _pairs_mjx(geom, dist, pos, names):
     return out, repeats
 
 
-def compare(m, datas, mx=None, batch: int = 64) -> dict:
+def compare(m, datas, model_of=None, batch: int = 64, tol: float = 5e-5) -> dict:
     """Collide every MjData of ``datas`` (one MjModel ``m``) on C MuJoCo and MJX-JAX.
 
     Returns {"states": n, "pairs": {"g1|g2": {"c_states", "mjx_states", "missed", "extra", "repeats",
-    "depth_diff_mm"}}}; ``mx`` defaults to ``mjx.put_model(m)`` after installing ``envs.mjx_contacts``."""
+    "depth_diff_mm"}}}. ``model_of(d) -> mjx.Model`` gives the MJX model a state is collided with
+    (``Env.physics_model``: scenes with children of mocap bodies need their per-state model); default
+    ``mjx.put_model(m)`` after installing ``envs.mjx_contacts``.
+    ``tol`` (m): a pair only counts as missed / extra when the other engine's contact is deeper (float32
+    MJX-JAX and float64 C disagree on the sign of a 1e-7 m resting contact)."""
     import jax
     import jax.numpy as jnp
     import mujoco
@@ -64,9 +68,13 @@ def compare(m, datas, mx=None, batch: int = 64) -> dict:
     from envs import mjx_contacts
 
     mjx_contacts.install()
-    mx = mjx.put_model(m) if mx is None else mx
+    if model_of is None:
+        mx = mjx.put_model(m)
+
+        def model_of(d):
+            return mx
     names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}" for g in range(m.ngeom)]
-    fwd = jax.jit(jax.vmap(lambda d: mjx.forward(mx, d)))
+    fwd = jax.jit(jax.vmap(lambda d: mjx.forward(model_of(d), d)))
     stats = defaultdict(lambda: {"c_states": 0, "mjx_states": 0, "missed": 0, "extra": 0, "repeats": 0,
                                  "depth_diff_mm": 0.0})
     for lo in range(0, len(datas), batch):
@@ -85,8 +93,8 @@ def compare(m, datas, mx=None, batch: int = 64) -> dict:
                 s = stats["|".join(key)]
                 s["c_states"] += key in cp
                 s["mjx_states"] += key in jp
-                s["missed"] += key in cp and key not in jp
-                s["extra"] += key in jp and key not in cp
+                s["missed"] += key in cp and cp[key] < -tol and key not in jp
+                s["extra"] += key in jp and jp[key] < -tol and key not in cp
                 s["repeats"] += key in rep
                 if key in cp and key in jp:
                     s["depth_diff_mm"] = max(s["depth_diff_mm"], round(abs(cp[key] - jp[key]) * 1e3, 3))
@@ -94,7 +102,8 @@ def compare(m, datas, mx=None, batch: int = 64) -> dict:
 
 
 def expert_states(task: str, n: int, seed: int, n_steps: int | None = None):
-    """MjData copies of a C MuJoCo expert rollout of ``task`` at every policy query. Returns (m, datas)."""
+    """MjData copies of a C MuJoCo expert rollout of ``task`` at every policy query.
+    Returns (env, datas): ``env.sim.model`` is the datas' model."""
     import mujoco
 
     from envs.experts import measure
@@ -110,7 +119,7 @@ def expert_states(task: str, n: int, seed: int, n_steps: int | None = None):
             datas.append(c)
 
     measure.run(task, n, seed, "expert", n_steps=n_steps, on_step=keep, sim="c")
-    return measure.run.last_sim.m, datas
+    return measure.run.last_sim.env, datas
 
 
 def table(report: dict, only_differences: bool = True) -> str:
@@ -138,8 +147,8 @@ def main(argv=None):
     pin_one_core_for_cpu_jax()
     reports = {}
     for task in a.task:
-        m, datas = expert_states(task, a.n, a.seed, a.steps)
-        r = reports[task] = compare(m, datas)
+        env, datas = expert_states(task, a.n, a.seed, a.steps)
+        r = reports[task] = compare(env.sim.model, datas, model_of=env.physics_model)
         print(f"## {task}: {r['states']} states (C expert rollout, N={a.n}, seed {a.seed})")
         print(table(r, only_differences=not a.all_pairs), flush=True)
     if a.out:

@@ -38,8 +38,22 @@ def pin_one_core_for_cpu_jax() -> bool:
 
 
 def pinned_core() -> int:
-    """The core to pin this process to: one of the allowed cores chosen by process id, so that pinned
-    processes started side by side (two ``measure --sim jax`` runs) spread over the cores instead of all
-    sharing the first one."""
+    """The core to pin this process to: the allowed core idlest over the next 0.2 s (from /proc/stat), so
+    that pinned processes started side by side (two ``measure --sim jax`` runs) spread over the cores
+    instead of sharing one; by process id where /proc/stat is not readable."""
+    import time
+
     cores = sorted(os.sched_getaffinity(0))
-    return cores[os.getpid() % len(cores)]
+
+    def idle():
+        with open("/proc/stat") as f:  # "cpuN user nice system idle iowait ..."
+            rows = [line.split() for line in f if line.startswith("cpu") and line[3].isdigit()]
+        return {int(r[0][3:]): int(r[4]) + int(r[5]) for r in rows}
+
+    try:
+        a = idle()
+        time.sleep(0.2)
+        b = idle()
+        return max(cores, key=lambda c: (b.get(c, 0) - a.get(c, 0), -c))
+    except (OSError, ValueError, IndexError):
+        return cores[os.getpid() % len(cores)]
