@@ -52,15 +52,18 @@ def _unique_collider(fn):
     return collide
 
 
+def _unwrapped_multi_contact(fn) -> bool:
+    return getattr(fn, "ncon", 1) > 1 and not getattr(fn, "unique_points", False)
+
+
 def install() -> None:
     """Wraps MJX-JAX's multi-contact colliders (idempotent)."""
     table = collision_driver._COLLISION_FUNC
     for types, fn in list(table.items()):
-        if getattr(fn, "ncon", 1) > 1 and not getattr(fn, "unique_points", False):
+        if _unwrapped_multi_contact(fn):
             table[types] = _unique_collider(fn)
 
 
 def installed() -> bool:
     """True when every multi-contact collider of MJX-JAX drops repeated points."""
-    return all(getattr(fn, "unique_points", False) for fn in collision_driver._COLLISION_FUNC.values()
-               if getattr(fn, "ncon", 1) > 1)
+    return not any(map(_unwrapped_multi_contact, collision_driver._COLLISION_FUNC.values()))

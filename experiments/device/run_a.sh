@@ -1,15 +1,9 @@
 #!/bin/bash
 # One GPU call (built by experiments/device/build_carry.sh; carry [".whl_min", ".simx"], timeout 590):
-# check_attention + bench_infer --run.quick, then bench_mjx (MJX-JAX) in what is left of BUDGET_S.
-set -x
+# run_short.sh (check_attention + bench_infer --run.quick), then bench_mjx (MJX-JAX) in what is left of BUDGET_S.
 T0=$(date +%s)
-python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl_min/*.whl
-export PYTHONPATH=/tmp/site
-nvidia-smi --query-gpu=name,memory.total --format=csv > $OUT/gpu.txt
-timeout 75 python3 -m experiments.check_attention --out $OUT/check_attention.json > $OUT/check_attention.log 2>&1
-timeout ${INFER_S:-300} python3 -m experiments.bench_infer --config cosmos2b --run.out $OUT/bench_infer.json --run.iters 20 \
-  --run.warmup 3 --run.no-torch-ref --run.quick --run.profile-dir /tmp/prof > $OUT/bench_infer.log 2>&1
-tail -30 $OUT/bench_infer.log
+bash experiments/device/run_short.sh
+set -x
 L=$(( ${BUDGET_S:-560} - ($(date +%s) - T0) ))
 echo "left $L s"
 if [ $L -gt 120 ]; then

@@ -85,7 +85,7 @@ def test_install_is_idempotent():
     fn = collision_driver._COLLISION_FUNC[(GeomType.BOX, GeomType.BOX)]
     mjx_contacts.install()
     assert collision_driver._COLLISION_FUNC[(GeomType.BOX, GeomType.BOX)] is fn
-    assert fn.ncon == 4
+    assert fn.raw is collision_convex.box_box and fn.ncon == 4  # wrapped once, not a wrapper of a wrapper
 
 
 def test_env_installs_it(monkeypatch):
