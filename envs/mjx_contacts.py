@@ -1,4 +1,4 @@
-"""One contact per point on MJX-JAX: drop the repeated points its multi-point colliders pad with.
+"""MJX-JAX contact corrections: one contact per point, and the capsule-edge contact it drops.
 
 mujoco-mjx 3.17's ``box_box`` (and ``convex_convex``, which shares its manifold code) always returns 4
 contacts per overlapping pair. When the clipped face gives fewer distinct points (a pad corner on a
@@ -14,14 +14,22 @@ geom pair's block of contacts, a point equal to an earlier active point of the s
 inactive (``dist`` = 1 m, as ``plane_convex`` does). Distinct points are untouched, so pairs without
 repeats give bit-identical contacts. Applied process-wide (MJX-JAX looks the table up at trace time),
 idempotent, and before any ``mjx.step`` is traced: ``envs.env.Env`` calls it.
+
+``install()`` also replaces the capsule-box and capsule-mesh collider by
+``envs.mjx_capsule_box.capsule_box_filled``: the same contacts, plus the edge contact MJX-JAX drops when a
+capsule's axis runs just past a face's edge (that module says when and why).
 """
 
 from __future__ import annotations
 
 import jax.numpy as jnp
-from mujoco.mjx._src import collision_driver
+from mujoco.mjx._src import collision_convex, collision_driver
+from mujoco.mjx._src.types import GeomType
+
+from envs.mjx_capsule_box import capsule_box_filled
 
 INACTIVE_DIST = 1.0  # metres: far beyond any margin, so the contact makes no constraint force
+CAPSULE_CONVEX_KEYS = ((GeomType.CAPSULE, GeomType.BOX), (GeomType.CAPSULE, GeomType.MESH))
 
 
 def unique_points(dist, pos, ncon: int):
@@ -56,14 +64,24 @@ def _unwrapped_multi_contact(fn) -> bool:
     return getattr(fn, "ncon", 1) > 1 and not getattr(fn, "unique_points", False)
 
 
+def _base(fn):
+    return getattr(fn, "raw", fn)
+
+
 def install() -> None:
-    """Wraps MJX-JAX's multi-contact colliders (idempotent)."""
+    """Fills the capsule-edge contacts and wraps MJX-JAX's multi-contact colliders (idempotent)."""
     table = collision_driver._COLLISION_FUNC
+    for types in CAPSULE_CONVEX_KEYS:
+        if _base(table[types]) is collision_convex.capsule_convex:
+            table[types] = capsule_box_filled
     for types, fn in list(table.items()):
         if _unwrapped_multi_contact(fn):
             table[types] = _unique_collider(fn)
 
 
 def installed() -> bool:
-    """True when every multi-contact collider of MJX-JAX drops repeated points."""
-    return not any(map(_unwrapped_multi_contact, collision_driver._COLLISION_FUNC.values()))
+    """True when every multi-contact collider of MJX-JAX drops repeated points and capsule-convex pairs
+    get the filled edge contact."""
+    table = collision_driver._COLLISION_FUNC
+    return (not any(map(_unwrapped_multi_contact, table.values()))
+            and all(_base(table[t]) is capsule_box_filled for t in CAPSULE_CONVEX_KEYS))
