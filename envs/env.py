@@ -139,7 +139,7 @@ class Env:
         else:
             from envs import mjx_contacts
 
-            mjx_contacts.install()  # one constraint per contact point (envs/mjx_contacts.py)
+            mjx_contacts.install()  # one constraint per contact point, capsule-edge fill (envs/mjx_contacts.py)
             self.mx = mjx.put_model(self.sim.model)
             self._data_template = None
         m = self.sim.model

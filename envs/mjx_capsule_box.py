@@ -11,9 +11,13 @@ box by millimetres. C MuJoCo gives two contacts there. Measured on PnP Bottle's 
 MJX-JAX nothing (3 of 60 grasp states of four expert rollouts, ``envs.contact_check``); 0.8 mm further
 in, both engines agree.
 
-``capsule_box_filled`` keeps MJX-JAX's contacts wherever it finds one, bit for bit, and fills in only
-the pairs it leaves empty: the nearest edge's contact, provided the capsule axis lies outside both faces
-that meet at the edge (the edge's Voronoi region, so the edge really is the nearest feature). When the
+The same happens, less often, when the capsule's end is near an edge: MJX-JAX's face point (clipped at a
+side plane) says the pair is separated while C finds it 0.1-0.3 mm deep (toss_garbage, a shin against the
+garbage can's wall). ``capsule_box_filled`` keeps MJX-JAX's contacts wherever it finds a penetrating one,
+bit for bit, and fills in only the pairs it finds separated or leaves empty, with the nearest edge's
+contact, provided that it penetrates (the axis passes within a radius of the edge, so the two overlap)
+and the capsule axis lies outside both faces that meet at the edge (the edge's Voronoi region, so the
+edge really is the nearest feature). When the
 edge runs along the capsule (within ~18 degrees) the contact is a line, and like C MuJoCo we give its two
 ends: the nearest point, and the far end of the stretch of capsule axis that lies beside the edge.
 ``envs.mjx_contacts.install`` puts it in MJX-JAX's function table for (capsule, box) and (capsule, mesh).
@@ -79,8 +83,9 @@ def capsule_box_filled(cap, convex):
     """MJX-JAX's capsule-convex contacts, with the edge contact filled in where it finds none."""
     dist, pos, normal = collision_convex._capsule_convex(cap, convex)
     e_dist, e_pos, e_normal = edge_contacts(cap, convex)
-    empty = jnp.all(dist >= INACTIVE_DIST)
-    dist = jnp.where(empty, e_dist, dist)
-    pos = jnp.where(empty, e_pos, pos)
-    normal = jnp.where(empty, e_normal, normal)
+    # MJX-JAX finds no overlap, yet the capsule axis passes within a radius of an edge: it overlaps
+    fill = jnp.all(dist >= 0) & jnp.any(e_dist < 0)
+    dist = jnp.where(fill, e_dist, dist)
+    pos = jnp.where(fill, e_pos, pos)
+    normal = jnp.where(fill, e_normal, normal)
     return dist, pos, jax.vmap(math.make_frame)(normal)

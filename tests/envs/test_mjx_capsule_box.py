@@ -84,34 +84,54 @@ def test_raw_misses_past_the_edge_and_filled_gives_c_contacts(scene):
         np.testing.assert_allclose(p[i][np.argsort(d[i])], cp[order], atol=3e-4, err_msg=str(x))
 
 
-def test_random_poses_against_c_mujoco(scene):
-    """Random capsule poses around the pad (half of them near-parallel to a box axis, the line-contact
-    case): the filled collider misses far fewer of C's penetrating pairs than raw MJX-JAX, adds none, and
-    the contacts it fills have C's deepest depth."""
-    collide, c_contacts = scene
+# (box half-sizes, capsule radius and half-length, poses): PnP Bottle's bottle on a finger pad (half of
+# the poses near-parallel to a box axis: the line-contact case), toss_garbage's shin on the can's wall
+GEOMETRIES = {"pad": ((0.03, 0.006, 0.018), (0.028, 0.06), 1500), "wall": ((0.006, 0.152, 0.2), (0.045, 0.11), 6000)}
+
+
+@pytest.mark.parametrize("name", list(GEOMETRIES))
+def test_random_poses_against_c_mujoco(name):
+    """Random capsule poses around the box: raw MJX-JAX misses some of C's shallow penetrating pairs
+    (< 5 mm), the filled collider none; it adds no contact C lacks, the contacts it fills have C's deepest
+    depth, and wherever raw MJX-JAX has a penetrating contact nothing changes."""
+    box, (radius, half), n = GEOMETRIES[name]
+    m = mujoco.MjModel.from_xml_string(
+        XML.replace('size="0.03 0.006 0.018"', 'size="{} {} {}"'.format(*box))
+        .replace('size="0.028 0.06"', f'size="{radius} {half}"'))
+    mx, dx = mjx.put_model(m), mjx.put_data(m, mujoco.MjData(m))
     rng = np.random.default_rng(0)
-    n = 600
     q = np.zeros((n, 7))
     for i in range(n):
-        if i % 2:
+        if name == "pad" and i % 2:
             axis = np.eye(3)[rng.integers(3)] + rng.normal(scale=0.05, size=3)
             quat = _quat_z_to(axis / np.linalg.norm(axis))
         else:
             quat = rng.normal(size=4)
             quat /= np.linalg.norm(quat)
-        q[i] = np.r_[rng.uniform(-1, 1, 3) * (np.array([0.03, 0.006, 0.018]) + 0.03), quat]
-    raw_d, _, d, _ = map(np.asarray, collide(jnp.asarray(q, jnp.float32)))
-    c_min = np.array([c.min() if len(c) else INACTIVE_DIST for c, _ in map(c_contacts, q)])
-    c_pen = c_min < -2e-4
-    raw_miss = c_pen & (raw_d.min(1) > 0)
-    miss = c_pen & (d.min(1) > 0)
-    assert c_pen.sum() > 400 and raw_miss.sum() >= 5, (c_pen.sum(), raw_miss.sum())
-    assert miss.sum() <= raw_miss.sum() // 5, (miss.sum(), raw_miss.sum())
-    assert not ((c_min > 2e-4) & (d.min(1) < -2e-4)).any()  # no contact where C has none
-    filled = raw_miss & ~miss
-    np.testing.assert_allclose(d.min(1)[filled], c_min[filled], atol=2e-5)
-    same = raw_d.min(1) < INACTIVE_DIST  # wherever raw has any contact slot in use, nothing changes
-    np.testing.assert_array_equal(d[same], raw_d[same])
+        reach = 0.03 if name == "pad" else radius + 0.7 * half
+        q[i] = np.r_[rng.uniform(-1, 1, 3) * (np.array(box) + reach), quat]
+
+    def one(qpos):
+        d = mjx.kinematics(mx, dx.replace(qpos=qpos))
+        return collision_convex.capsule_convex(mx, d, KEY, PAIR)[0], capsule_box_filled(mx, d, KEY, PAIR)[0]
+
+    raw, filled = map(np.asarray, jax.jit(jax.vmap(one))(jnp.asarray(q, jnp.float32)))
+    d = mujoco.MjData(m)
+    c_min = np.zeros(n)
+    for i in range(n):
+        d.qpos[:] = q[i]
+        mujoco.mj_forward(m, d)
+        c_min[i] = d.contact.dist[:d.ncon].min() if d.ncon else INACTIVE_DIST
+    raw_min, min_ = raw.min(1), filled.min(1)
+    shallow = (c_min < -1e-4) & (c_min > -5e-3)
+    raw_miss, miss = shallow & (raw_min >= 0), shallow & (min_ >= 0)
+    assert shallow.sum() > 80 and raw_miss.sum() >= 3, (shallow.sum(), raw_miss.sum())
+    assert miss.sum() == 0, (miss.sum(), raw_miss.sum())
+    changed = (raw_min >= 0) & (min_ < 0)
+    assert not (changed & (c_min > 1e-4)).any()  # nothing filled where C has no contact
+    np.testing.assert_allclose(min_[changed], c_min[changed], atol=2e-5)
+    penetrating = raw_min < 0
+    np.testing.assert_array_equal(filled[penetrating], raw[penetrating])
 
 
 def test_install_puts_it_in_the_table():
