@@ -13,13 +13,14 @@ in, both engines agree.
 
 The same happens, less often, when the capsule's end is near an edge: MJX-JAX's face point (clipped at a
 side plane) says the pair is separated while C finds it 0.1-0.3 mm deep (toss_garbage, a shin against the
-garbage can's wall). ``capsule_box_filled`` keeps MJX-JAX's contacts wherever it finds a penetrating one,
-bit for bit, and fills in only the pairs it finds separated or leaves empty, with the nearest edge's
-contact, provided that it penetrates (the axis passes within a radius of the edge, so the two overlap)
-and the capsule axis lies outside both faces that meet at the edge (the edge's Voronoi region, so the
-edge really is the nearest feature). When the
-edge runs along the capsule (within ~18 degrees) the contact is a line, and like C MuJoCo we give its two
-ends: the nearest point, and the far end of the stretch of capsule axis that lies beside the edge.
+garbage can's wall).
+
+``capsule_box_filled`` keeps MJX-JAX's contacts wherever one of them penetrates, bit for bit. Where none
+does, it gives the nearest edge's contact instead, provided that it penetrates (the axis passes within a
+radius of the edge, so the two overlap) and that the axis lies outside both faces meeting at the edge
+(the edge's Voronoi region, so the edge really is the nearest feature). When the edge runs along the
+capsule (within ~18 degrees) the contact is a line, and like C MuJoCo we give its two ends: the nearest
+point, and the far end of the stretch of capsule axis that lies beside the edge.
 ``envs.mjx_contacts.install`` puts it in MJX-JAX's function table for (capsule, box) and (capsule, mesh).
 """
 
