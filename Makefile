@@ -26,8 +26,11 @@ $(STAMP): pyproject.toml
 setup: $(DEPS)
 
 # Tests run on CPU only; pytest's exit 5 (no tests collected) fails the target like any other error.
+# TEST_WORKERS pytest-xdist processes (0 = one process); tests/conftest.py keeps each file (and each of
+# tests/data, tests/serving, which share session fixtures) on one worker.
+TEST_WORKERS ?= 2
 test: $(DEPS)
-	JAX_PLATFORMS=cpu $(PY) -m pytest -q --durations=30 tests $(ARGS)
+	JAX_PLATFORMS=cpu $(PY) -m pytest -q --durations=30 -n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder tests $(ARGS)
 
 lint: $(DEPS)
 	$(PY) -m ruff check wam_jax envs experiments tests

@@ -51,3 +51,30 @@ def fake_devices():
 @pytest.fixture(scope="session")
 def repo_root() -> Path:
     return REPO_ROOT
+
+
+# Tests that share session fixtures stay on one pytest-xdist worker: every file is one group, and so is
+# each of these folders (tests/serving: the trained and random-param checkpoints, the server process;
+# tests/data: the default datasets). Without a group, xdist would spread a file's tests over the workers
+# and each would compile its module fixtures again.
+SHARED_FOLDERS = ("data", "serving")
+# The longest groups go first, so that neither worker is left running one at the end (CI, 2 cores: the
+# training-system file alone takes ~7 minutes).
+FIRST = ("train/test_train_system.py", "data", "envs/test_envs_warp.py", "test_benchmarks.py",
+         "envs/test_envs_mjx.py", "serving")
+
+
+def xdist_group_of(path: Path) -> str:
+    rel = path.resolve().relative_to(REPO_ROOT / "tests")
+    return rel.parts[0] if len(rel.parts) > 1 and rel.parts[0] in SHARED_FOLDERS else rel.as_posix()
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(xdist_group_of(Path(str(item.path)))))
+
+    def rank(item):
+        group = xdist_group_of(Path(str(item.path)))
+        return FIRST.index(group) if group in FIRST else len(FIRST)
+
+    items.sort(key=rank)  # stable: collection order within a rank
