@@ -70,11 +70,8 @@ def xdist_group_of(path: Path) -> str:
 
 
 def pytest_collection_modifyitems(config, items):
+    group = {item: xdist_group_of(item.path) for item in items}
     for item in items:
-        item.add_marker(pytest.mark.xdist_group(xdist_group_of(Path(str(item.path)))))
-
-    def rank(item):
-        group = xdist_group_of(Path(str(item.path)))
-        return FIRST.index(group) if group in FIRST else len(FIRST)
-
-    items.sort(key=rank)  # stable: collection order within a rank
+        item.add_marker(pytest.mark.xdist_group(group[item]))
+    # stable sort: collection order within a rank
+    items.sort(key=lambda item: FIRST.index(group[item]) if group[item] in FIRST else len(FIRST))
