@@ -1,0 +1,10 @@
+#!/bin/bash
+# One GPU call (carry [".whl_min"], timeout 590): the full-size stage-2 step (remat dots) at two batches on
+# one initialised state, with a trace of two steps per point (busiest ops and idle gaps in the JSON).
+set -x
+python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl_min/*.whl
+export PYTHONPATH=/tmp/site PYTHONUNBUFFERED=1
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > $OUT/gpu.txt
+timeout ${TRAIN_S:-560} python3 -m experiments.bench_train --run.out $OUT/bench_train.json --run.sweep ${SWEEP:-dots:16 dots:20} \
+  --run.steps 3 --run.warmup 1 --run.no-profile-vae --run.trace-dir /tmp/trace_train > $OUT/bench_train.log 2>&1
+tail -60 $OUT/bench_train.log
