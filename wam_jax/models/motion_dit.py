@@ -279,7 +279,11 @@ class MotionDiT(nn.Module):
         kvs = [blk.project_kv(feats) if blk.cross else None for blk in self.blocks]
         # the per-step projectors' weights, gathered once here rather than at every Euler step
         proj = {name: getattr(self, name).select(embodiment_id) for name in STEP_PROJECTORS}
-        return {"state_token": s, "kv": kvs, "projectors": proj}
+        # Materialise the context once. Without the barrier XLA fuses its last cheap ops into each Euler
+        # step's consumers and recomputes them there: on an H100 the state token's M=1 matmul (a
+        # 2560x768 reduction) landed in every step's token concatenation (82 us x 4 per chunk), and the
+        # video K/V bias adds ran again before each step's cross-attention.
+        return jax.lax.optimization_barrier({"state_token": s, "kv": kvs, "projectors": proj})
 
     def time_conditioning(self, t: Array) -> dict:
         """Everything :meth:`velocity` derives from the flow time alone: ``t`` (B,) ->

@@ -53,16 +53,20 @@ class CausalConv3d(nn.Module):
         w = logical_param(self, "kernel", dense_init(), (kt, kh, kw, x.shape[-1], self.features),
                           (None, None, None, "conv_in", "conv_out"))
         b = logical_param(self, "bias", nn.initializers.zeros, (self.features,), ("conv_out",))
-        if self.causal_pad and x.shape[1] == 1 and self.stride[0] == 1:
-            # One-frame clip (inference encodes frame 0 alone): every temporal tap but the last sees only
-            # the causal zero padding, so a 2D conv with the last tap is exact, at 1/kt of the FLOPs and
-            # on the (much better tuned) 2D conv kernels.
+        spatial_pad = [(kh // 2, kh // 2), (kw // 2, kw // 2)] if self.causal_pad else [(0, 0), (0, 0)]
+        one_frame = self.causal_pad and x.shape[1] == 1
+        if self.stride[0] == 1 and (kt == 1 or one_frame):
+            # A per-frame 2D conv is exact when the kernel has one temporal tap, and for a one-frame clip
+            # (inference encodes frame 0 alone), where every tap but the last sees only the causal zero
+            # padding. Frames fold into the batch. The 2D NHWC conv kernels are much better tuned: run as
+            # 3D (NCDHW in XLA's layout), the stride-2 downsample convs got cuDNN layout transposes.
+            bsz, f = x.shape[:2]
             y = jax.lax.conv_general_dilated(
-                x[:, 0].astype(self.dtype), w[kt - 1].astype(self.dtype), window_strides=self.stride[1:],
-                padding=[(kh // 2, kh // 2), (kw // 2, kw // 2)], dimension_numbers=("NHWC", "HWIO", "NHWC"),
+                x.reshape((bsz * f,) + x.shape[2:]).astype(self.dtype), w[kt - 1].astype(self.dtype),
+                window_strides=self.stride[1:], padding=spatial_pad, dimension_numbers=("NHWC", "HWIO", "NHWC"),
                 preferred_element_type=self.dtype,
             )
-            return (y + b.astype(self.dtype))[:, None]
+            return (y + b.astype(self.dtype)).reshape((bsz, f) + y.shape[1:])
         if self.causal_pad:
             pad = [(kt - 1, 0), (kh // 2, kh // 2), (kw // 2, kw // 2)]
         else:

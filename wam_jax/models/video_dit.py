@@ -130,8 +130,17 @@ class MLP(nn.Module):
     def __call__(self, x: jax.Array) -> jax.Array:
         hidden = int(self.cfg.model_channels * self.cfg.mlp_ratio)
         h = Dense(hidden, axes=("embed", "mlp"), dtype=self.dtype, name="layer1")(x)
-        h = nn.gelu(h, approximate=False)  # exact erf GELU (torch nn.GELU default)
+        h = exact_gelu(h)
         return Dense(self.cfg.model_channels, axes=("mlp", "embed"), dtype=self.dtype, name="layer2")(h)
+
+
+def exact_gelu(h: jax.Array) -> jax.Array:
+    """Exact (erf) GELU, torch ``nn.GELU()``: 0.5 h (1 + erf(h / sqrt 2)), computed in fp32 and returned in
+    ``h``'s dtype (torch computes a bf16 GELU in fp32 too). ``jax.nn.gelu(approximate=False)`` on bf16
+    rounds h / sqrt 2 to bf16 before its erfc, and XLA ran it as two kernels over the (588, 8192) MLP
+    activation on an H100 (23 us per block); this is one elementwise fusion."""
+    x = h.astype(jnp.float32)
+    return (0.5 * x * (1.0 + jax.lax.erf(x * 0.7071067811865476))).astype(h.dtype)
 
 
 MODULATION_NAMES = ("adaln_modulation_self_attn", "adaln_modulation_cross_attn", "adaln_modulation_mlp")
