@@ -17,7 +17,9 @@ idempotent, and before any ``mjx.step`` is traced: ``envs.env.Env`` calls it.
 
 ``install()`` also replaces the capsule-box and capsule-mesh collider by
 ``envs.mjx_capsule_box.capsule_box_filled``: the same contacts, plus the edge contact MJX-JAX drops when a
-capsule's axis runs just past a face's edge (that module says when and why).
+capsule's axis runs just past a face's edge (that module says when and why), and the box-box collider by
+``envs.mjx_box_depth.box_box_measured``: the same contacts with each depth measured along the contact
+normal (MJX-JAX measures it along a reference face's normal, too deep for a tilted box's corner).
 """
 
 from __future__ import annotations
@@ -26,10 +28,12 @@ import jax.numpy as jnp
 from mujoco.mjx._src import collision_convex, collision_driver
 from mujoco.mjx._src.types import GeomType
 
+from envs.mjx_box_depth import box_box_measured
 from envs.mjx_capsule_box import capsule_box_filled
 
 INACTIVE_DIST = 1.0  # metres: far beyond any margin, so the contact makes no constraint force
 CAPSULE_CONVEX_KEYS = ((GeomType.CAPSULE, GeomType.BOX), (GeomType.CAPSULE, GeomType.MESH))
+BOX_BOX = (GeomType.BOX, GeomType.BOX)
 
 
 def unique_points(dist, pos, ncon: int):
@@ -69,19 +73,23 @@ def _base(fn):
 
 
 def install() -> None:
-    """Fills the capsule-edge contacts and wraps MJX-JAX's multi-contact colliders (idempotent)."""
+    """Fills the capsule-edge contacts, measures box-box depths along the normal and wraps MJX-JAX's
+    multi-contact colliders (idempotent)."""
     table = collision_driver._COLLISION_FUNC
     for types in CAPSULE_CONVEX_KEYS:
         if _base(table[types]) is collision_convex.capsule_convex:
             table[types] = capsule_box_filled
+    if _base(table[BOX_BOX]) is collision_convex.box_box:
+        table[BOX_BOX] = box_box_measured
     for types, fn in list(table.items()):
         if _unwrapped_multi_contact(fn):
             table[types] = _unique_collider(fn)
 
 
 def installed() -> bool:
-    """True when every multi-contact collider of MJX-JAX drops repeated points and capsule-convex pairs
-    get the filled edge contact."""
+    """True when every multi-contact collider of MJX-JAX drops repeated points, capsule-convex pairs
+    get the filled edge contact and box-box depths are measured along the normal."""
     table = collision_driver._COLLISION_FUNC
     return (not any(map(_unwrapped_multi_contact, table.values()))
-            and all(_base(table[t]) is capsule_box_filled for t in CAPSULE_CONVEX_KEYS))
+            and all(_base(table[t]) is capsule_box_filled for t in CAPSULE_CONVEX_KEYS)
+            and _base(table[BOX_BOX]) is box_box_measured)

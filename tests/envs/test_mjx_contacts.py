@@ -16,6 +16,7 @@ from mujoco.mjx._src import collision_convex, collision_driver
 from mujoco.mjx._src.types import GeomType
 
 from envs import mjx_contacts
+from envs.mjx_box_depth import box_box_measured
 
 XML = """<mujoco><worldbody><geom name="base" type="box" size="0.1 0.1 0.02"/>
 <body pos="0 0 {z}" euler="{ex} {ey} 0"><freejoint/><geom name="pad" type="box" size="0.03 0.01 0.005"/></body>
@@ -62,8 +63,8 @@ def test_installed_counts_each_point_once(forward, name):
     pos = np.asarray(c.pos)[active]
     assert active.sum() == d.ncon == POSES[name][3]
     assert len({tuple(p) for p in pos}) == active.sum()
-    if name != "corner":  # MJX-JAX's corner depth is its own approximation (6.9 vs C's 5.6 mm)
-        np.testing.assert_allclose(np.sort(np.asarray(c.dist)[active]), np.sort(d.contact.dist[:d.ncon]), atol=1e-5)
+    # with envs.mjx_box_depth the corner's depth is C's too (raw MJX-JAX: 6.9 mm against C's 5.6)
+    np.testing.assert_allclose(np.sort(np.asarray(c.dist)[active]), np.sort(d.contact.dist[:d.ncon]), atol=1e-5)
 
 
 def test_unique_points_keeps_distinct_and_inactive():
@@ -85,7 +86,8 @@ def test_install_is_idempotent():
     fn = collision_driver._COLLISION_FUNC[(GeomType.BOX, GeomType.BOX)]
     mjx_contacts.install()
     assert collision_driver._COLLISION_FUNC[(GeomType.BOX, GeomType.BOX)] is fn
-    assert fn.raw is collision_convex.box_box and fn.ncon == 4  # wrapped once, not a wrapper of a wrapper
+    # wrapped once (not a wrapper of a wrapper), around the depth-measuring box-box collider
+    assert fn.raw is box_box_measured and fn.ncon == 4
 
 
 def test_env_installs_it(monkeypatch):
@@ -101,7 +103,7 @@ def test_env_installs_it(monkeypatch):
 
 def test_contact_check_report():
     """envs.contact_check on the three pad poses: same pair on both engines, no repeats once installed,
-    and the corner's depth difference (MJX-JAX's own approximation) reported."""
+    and (with envs.mjx_box_depth) C's depths: raw MJX-JAX reported the corner 1.3 mm too deep."""
     from envs import contact_check
 
     models = [_model(n) for n in POSES]
@@ -115,7 +117,7 @@ def test_contact_check_report():
     assert r["states"] == 3
     s = r["pairs"]["base|pad"]
     assert (s["c_states"], s["mjx_states"], s["missed"], s["extra"], s["repeats"]) == (3, 3, 0, 0, 0)
-    assert 1.0 < s["depth_diff_mm"] < 1.5
+    assert s["depth_diff_mm"] < 1e-3
     assert "base|pad" in contact_check.table(r)
 
 
