@@ -118,7 +118,8 @@ def test_contact_check_report():
     s = r["pairs"]["base|pad"]
     assert (s["c_states"], s["mjx_states"], s["missed"], s["extra"], s["repeats"]) == (3, 3, 0, 0, 0)
     assert s["depth_diff_mm"] < 1e-3
-    assert "base|pad" in contact_check.table(r)
+    assert "base|pad" not in contact_check.table(r)  # lists only the pairs that differ
+    assert "base|pad" in contact_check.table(r, only_differences=False)
 
 
 def test_contact_check_counts_repeats():
