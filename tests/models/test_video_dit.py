@@ -174,3 +174,26 @@ def test_cosmos2b_param_count_exact():
         jnp.zeros((1, 8, cfg.text_embed_dim))))
     n = sum(math.prod(x.shape) for x in jax.tree_util.tree_leaves(nn.unbox(shapes)))
     assert n == 2_059_174_912
+
+
+def test_exact_gelu_matches_torch_in_bf16():
+    """exact_gelu on bf16 = torch's bf16 nn.GELU() (which computes in fp32) to one bf16 rounding for |h| < 3;
+    in the far negative tail (GELU < 3e-4) 1 + erf cancels, within 2e-5 absolute. jax.nn.gelu's bf16 path
+    rounds h / sqrt 2 to bf16 first and is off by up to 1.6e-2."""
+    torch = pytest.importorskip("torch")
+    from wam_jax.models.video_dit import exact_gelu
+
+    x = np.random.default_rng(0).normal(0, 3, 20000).astype(np.float32)
+    xb = jnp.asarray(x, jnp.bfloat16)
+    xf = np.asarray(xb.astype(jnp.float32))
+    ref = torch.nn.GELU()(torch.tensor(xf, dtype=torch.bfloat16)).float().numpy()
+    assert exact_gelu(xb).dtype == jnp.bfloat16
+    ours = np.asarray(exact_gelu(xb).astype(jnp.float32))
+    core = np.abs(xf) < 3
+    assert np.all(np.abs(ours - ref)[core] <= 2.0 ** -8 * np.abs(ref[core]))  # one bf16 ulp
+    assert np.abs(ours - ref).max() < 2e-5
+    jax_bf16 = np.asarray(jax.nn.gelu(xb, approximate=False).astype(jnp.float32))
+    assert np.abs(jax_bf16 - ref).max() > 1e-3 and np.mean(jax_bf16 == ref) < np.mean(ours == ref)
+    # fp32: the formula itself
+    np.testing.assert_allclose(np.asarray(exact_gelu(jnp.asarray(x))), np.asarray(jax.nn.gelu(x, approximate=False)),
+                               rtol=1e-6, atol=1e-6)

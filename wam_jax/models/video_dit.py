@@ -138,7 +138,8 @@ def exact_gelu(h: jax.Array) -> jax.Array:
     """Exact (erf) GELU, torch ``nn.GELU()``: 0.5 h (1 + erf(h / sqrt 2)), computed in fp32 and returned in
     ``h``'s dtype (torch computes a bf16 GELU in fp32 too). ``jax.nn.gelu(approximate=False)`` on bf16
     rounds h / sqrt 2 to bf16 before its erfc, and XLA ran it as two kernels over the (588, 8192) MLP
-    activation on an H100 (23 us per block); this is one elementwise fusion."""
+    activation on an H100 (23 us per block); this is one elementwise fusion. (In the far negative tail,
+    GELU < 3e-4, 1 + erf cancels: within 2e-5 of torch there, tests/models/test_video_dit.py.)"""
     x = h.astype(jnp.float32)
     return (0.5 * x * (1.0 + jax.lax.erf(x * 0.7071067811865476))).astype(h.dtype)
 
