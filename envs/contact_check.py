@@ -1,6 +1,6 @@
 """Does MJX-JAX see the contacts C MuJoCo sees? Both collide the same states; differences per geom pair.
 
-    python -m envs.contact_check --task lift_basket --n 8 --seed 1000 [--out runs/contacts.json]
+    python -m envs.contact_check --task lift_basket --n 8 --seed 1000 [--out runs/contacts.json] [--box-depth]
 
 The states come from a C MuJoCo rollout of the task's scripted expert (``envs.experts.measure``, the
 same resets), taken at every policy query. Each state is collided by ``mujoco.mj_forward`` and by one
@@ -143,8 +143,14 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=None, help="control steps (default: the task's episode)")
     p.add_argument("--all-pairs", action="store_true", help="list every pair, not just those that differ")
     p.add_argument("--out", default=None, help="JSON report path")
+    p.add_argument("--box-depth", action="store_true",
+                   help="MJX-JAX with box-box depths along the normal (envs.mjx_box_depth, opt-in)")
     a = p.parse_args(argv)
     pin_one_core_for_cpu_jax()
+    if a.box_depth:
+        from envs import mjx_contacts
+
+        mjx_contacts.install(box_depth=True)
     reports = {}
     for task in a.task:
         env, datas = expert_states(task, a.n, a.seed, a.steps)

@@ -23,8 +23,10 @@ points are right; only the depth is not.
 Measured against C MuJoCo over 901 random overlapping box pairs (the generator of
 ``tests/envs/test_mjx_box_depth.py`` with 1000 draws): |deepest depth - C| mean 0.396 -> 0.003 mm, 99th
 percentile 2.18 -> 0.045 mm, largest 3.66 -> 1.12 mm; more than 0.1 mm off in 464 -> 6 pairs (where the
-normal is an edge axis and C and MJX-JAX pick different features). ``envs.mjx_contacts.install``
-puts it in MJX-JAX's function table for (box, box), under the repeated-point filter.
+normal is an edge axis and C and MJX-JAX pick different features). ``envs.mjx_contacts.install(box_depth=True)``
+puts it in MJX-JAX's function table for (box, box), under the repeated-point filter. It is opt-in: on the
+expert rollouts the contacts then match C's to 0.08 mm (``envs.contact_check --box-depth``), yet the
+experts succeed less often on MJX-JAX with it (161 / 180 against 172 without, 171 on C).
 """
 
 from __future__ import annotations

@@ -17,9 +17,10 @@ idempotent, and before any ``mjx.step`` is traced: ``envs.env.Env`` calls it.
 
 ``install()`` also replaces the capsule-box and capsule-mesh collider by
 ``envs.mjx_capsule_box.capsule_box_filled``: the same contacts, plus the edge contact MJX-JAX drops when a
-capsule's axis runs just past a face's edge (that module says when and why), and the box-box collider by
-``envs.mjx_box_depth.box_box_measured``: the same contacts with each depth measured along the contact
-normal (MJX-JAX measures it along a reference face's normal, too deep for a tilted box's corner).
+capsule's axis runs just past a face's edge (that module says when and why). ``install(box_depth=True)``
+also replaces the box-box collider by ``envs.mjx_box_depth.box_box_measured``: the same contacts with
+each depth measured along the contact normal (MJX-JAX measures it along a reference face's normal, too
+deep for a tilted box's corner). That one is opt-in (``install`` says why).
 """
 
 from __future__ import annotations
@@ -72,14 +73,19 @@ def _base(fn):
     return getattr(fn, "raw", fn)
 
 
-def install() -> None:
-    """Fills the capsule-edge contacts, measures box-box depths along the normal and wraps MJX-JAX's
-    multi-contact colliders (idempotent)."""
+def install(box_depth: bool = False) -> None:
+    """Fills the capsule-edge contacts and wraps MJX-JAX's multi-contact colliders (idempotent).
+
+    ``box_depth=True`` also measures box-box depths along the contact normal
+    (``envs.mjx_box_depth``). It is opt-in: the contacts then match C MuJoCo's to 0.08 mm on the expert
+    rollouts, but the experts succeed less often on MJX-JAX with it (161 / 180 against 172 without and
+    171 on C; README, evaluation section), so the difference that remains lies elsewhere. A later call
+    without it does not take it out again."""
     table = collision_driver._COLLISION_FUNC
     for types in CAPSULE_CONVEX_KEYS:
         if _base(table[types]) is collision_convex.capsule_convex:
             table[types] = capsule_box_filled
-    if _base(table[BOX_BOX]) is collision_convex.box_box:
+    if box_depth and _base(table[BOX_BOX]) is collision_convex.box_box:
         table[BOX_BOX] = box_box_measured
     for types, fn in list(table.items()):
         if _unwrapped_multi_contact(fn):
@@ -87,9 +93,13 @@ def install() -> None:
 
 
 def installed() -> bool:
-    """True when every multi-contact collider of MJX-JAX drops repeated points, capsule-convex pairs
-    get the filled edge contact and box-box depths are measured along the normal."""
+    """True when every multi-contact collider of MJX-JAX drops repeated points and capsule-convex pairs
+    get the filled edge contact."""
     table = collision_driver._COLLISION_FUNC
     return (not any(map(_unwrapped_multi_contact, table.values()))
-            and all(_base(table[t]) is capsule_box_filled for t in CAPSULE_CONVEX_KEYS)
-            and _base(table[BOX_BOX]) is box_box_measured)
+            and all(_base(table[t]) is capsule_box_filled for t in CAPSULE_CONVEX_KEYS))
+
+
+def box_depth_installed() -> bool:
+    """True when box-box depths are measured along the contact normal (``install(box_depth=True)``)."""
+    return _base(collision_driver._COLLISION_FUNC[BOX_BOX]) is box_box_measured

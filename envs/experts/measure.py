@@ -97,10 +97,18 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=None, help="control steps (default: the task's episode)")
     p.add_argument("--sim", default="c", choices=SIMS,
                    help="c: C MuJoCo (default); warp: MJX-Warp; jax: MJX-JAX")
+    p.add_argument("--box-depth", action="store_true",
+                   help="with --sim jax: box-box depths along the normal (envs.mjx_box_depth, opt-in)")
     a = p.parse_args(argv)
+    if a.box_depth and a.sim != "jax":
+        p.error("--box-depth changes MJX-JAX's box-box collider: use it with --sim jax")
     if a.sim == "jax" and pin_one_core_for_cpu_jax():
         print("--sim jax on CPU: pinned to one core (envs/cpu_threads.py: jaxlib's batched CPU Cholesky can "
               "hang a larger pool)", flush=True)
+    if a.box_depth:
+        from envs import mjx_contacts
+
+        mjx_contacts.install(box_depth=True)
     res = []
     for t in a.task:
         r, _ = run(t, a.n, a.seed, a.policy, n_steps=a.steps, sim=a.sim)

@@ -16,7 +16,6 @@ from mujoco.mjx._src import collision_convex, collision_driver
 from mujoco.mjx._src.types import GeomType
 
 from envs import mjx_contacts
-from envs.mjx_box_depth import box_box_measured
 
 XML = """<mujoco><worldbody><geom name="base" type="box" size="0.1 0.1 0.02"/>
 <body pos="0 0 {z}" euler="{ex} {ey} 0"><freejoint/><geom name="pad" type="box" size="0.03 0.01 0.005"/></body>
@@ -63,8 +62,8 @@ def test_installed_counts_each_point_once(forward, name):
     pos = np.asarray(c.pos)[active]
     assert active.sum() == d.ncon == POSES[name][3]
     assert len({tuple(p) for p in pos}) == active.sum()
-    # with envs.mjx_box_depth the corner's depth is C's too (raw MJX-JAX: 6.9 mm against C's 5.6)
-    np.testing.assert_allclose(np.sort(np.asarray(c.dist)[active]), np.sort(d.contact.dist[:d.ncon]), atol=1e-5)
+    if name != "corner":  # MJX-JAX's corner depth is its own approximation (6.9 vs C's 5.6 mm)
+        np.testing.assert_allclose(np.sort(np.asarray(c.dist)[active]), np.sort(d.contact.dist[:d.ncon]), atol=1e-5)
 
 
 def test_unique_points_keeps_distinct_and_inactive():
@@ -86,8 +85,7 @@ def test_install_is_idempotent():
     fn = collision_driver._COLLISION_FUNC[(GeomType.BOX, GeomType.BOX)]
     mjx_contacts.install()
     assert collision_driver._COLLISION_FUNC[(GeomType.BOX, GeomType.BOX)] is fn
-    # wrapped once (not a wrapper of a wrapper), around the depth-measuring box-box collider
-    assert fn.raw is box_box_measured and fn.ncon == 4
+    assert fn.raw is collision_convex.box_box and fn.ncon == 4  # wrapped once, not a wrapper of a wrapper
 
 
 def test_env_installs_it(monkeypatch):
@@ -103,7 +101,7 @@ def test_env_installs_it(monkeypatch):
 
 def test_contact_check_report():
     """envs.contact_check on the three pad poses: same pair on both engines, no repeats once installed,
-    and (with envs.mjx_box_depth) C's depths: raw MJX-JAX reported the corner 1.3 mm too deep."""
+    and the corner's depth difference (MJX-JAX's own approximation) reported."""
     from envs import contact_check
 
     models = [_model(n) for n in POSES]
@@ -117,9 +115,8 @@ def test_contact_check_report():
     assert r["states"] == 3
     s = r["pairs"]["base|pad"]
     assert (s["c_states"], s["mjx_states"], s["missed"], s["extra"], s["repeats"]) == (3, 3, 0, 0, 0)
-    assert s["depth_diff_mm"] < 1e-3
-    assert "base|pad" not in contact_check.table(r)  # lists only the pairs that differ
-    assert "base|pad" in contact_check.table(r, only_differences=False)
+    assert 1.0 < s["depth_diff_mm"] < 1.5
+    assert "base|pad" in contact_check.table(r)
 
 
 def test_contact_check_counts_repeats():
@@ -131,3 +128,28 @@ def test_contact_check_counts_repeats():
     pos = np.array([[0.0, 0, 0], [0, 0, 0], [0, 0, 0], [1, 1, 1]])
     pairs, rep = contact_check._pairs_mjx(geom, dist, pos, names)
     assert pairs == {("a", "b"): -1e-3, ("a", "c"): -2e-3} and rep == {("a", "b")}
+
+
+def test_box_depth_is_opt_in(monkeypatch):
+    """``install()`` leaves MJX-JAX's box-box depth alone; ``install(box_depth=True)`` measures it along the
+    normal (envs.mjx_box_depth): the corner pose then gets C's depth, here and in envs.contact_check."""
+    from envs import contact_check
+    from envs.mjx_box_depth import box_box_measured
+
+    monkeypatch.setitem(collision_driver._COLLISION_FUNC, (GeomType.BOX, GeomType.BOX),
+                        collision_driver._COLLISION_FUNC[(GeomType.BOX, GeomType.BOX)])  # restored after
+    mjx_contacts.install()
+    assert not mjx_contacts.box_depth_installed()
+    mjx_contacts.install(box_depth=True)
+    assert mjx_contacts.box_depth_installed() and mjx_contacts.installed()
+    fn = collision_driver._COLLISION_FUNC[(GeomType.BOX, GeomType.BOX)]
+    assert fn.raw is box_box_measured and fn.unique_points  # under the repeated-point filter
+    mjx_contacts.install()  # a later default install keeps it
+    assert collision_driver._COLLISION_FUNC[(GeomType.BOX, GeomType.BOX)] is fn
+
+    m, d = _model("corner")
+    out = jax.jit(lambda mx, dx: mjx.forward(mx, dx))(mjx.put_model(m), mjx.put_data(m, d))  # traced anew
+    dist = np.asarray(out._impl.contact.dist)
+    np.testing.assert_allclose(np.sort(dist[dist < 0]), np.sort(d.contact.dist[:d.ncon]), atol=1e-5)
+    r = contact_check.compare(m, [d], batch=4)
+    assert r["pairs"]["base|pad"]["depth_diff_mm"] < 1e-3
