@@ -1,3 +1,8 @@
+#!/bin/bash
+# One GPU call (carry [".whl_min", ".old"], timeout 420): chunk_policy alone, alternating an older tree and
+# this one on the same machine (old, new, old, new), for an A/B that machine-to-machine variance cannot
+# spoil. Build the old tree first (ignored folder; add "/.old/" to .git/info/exclude):
+#   rm -rf .old && mkdir .old && git archive REV wam_jax experiments | tar x -C .old
 set -x
 python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl_min/*.whl
 export PYTHONPATH=/tmp/site PYTHONUNBUFFERED=1
