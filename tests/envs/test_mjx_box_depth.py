@@ -34,17 +34,23 @@ def _random_rotation(rng, i):
 
 
 @pytest.fixture(scope="module")
-def cases():
-    """[(C's deepest depth, raw MJX-JAX deepest, measured deepest, C's contact count)] in metres."""
-    m = mujoco.MjModel.from_xml_string(XML)
-    mx = mjx.put_model(m)
+def collide():
+    """jitted (mjx.Model, mjx.Data) -> (raw MJX-JAX box-box dist (4,), measured dist (4,)); compiled once."""
 
     @jax.jit
-    def collide(mx, dx):
+    def fn(mx, dx):
         dx = mjx.kinematics(mx, dx)
         raw = collision_convex.box_box(mx, dx, KEY, PAIR)[0]
         return raw, box_box_measured(mx, dx, KEY, PAIR)[0]
 
+    return fn
+
+
+@pytest.fixture(scope="module")
+def cases(collide):
+    """[(C's deepest depth, raw MJX-JAX deepest, measured deepest, C's contact count)] in metres."""
+    m = mujoco.MjModel.from_xml_string(XML)
+    mx = mjx.put_model(m)
     rng = np.random.default_rng(0)
     out = []
     for i in range(N_CASES):
@@ -86,17 +92,16 @@ def test_measured_depth_matches_c(cases):
     assert single.sum() > 50 and np.median(err[single]) < 1e-6
 
 
-def test_flat_face_contacts_unchanged():
+def test_flat_face_contacts_unchanged(collide):
     """A pad lying flat on the base (4 contacts, the reference face is the contact normal's): the measured
     depths equal MJX-JAX's own and C's."""
     m = mujoco.MjModel.from_xml_string(XML)
     d = mujoco.MjData(m)
     d.qpos[:3] = [0.01, -0.02, 0.0245]
     mujoco.mj_forward(m, d)
-    mx = mjx.put_model(m)
-    dx = jax.jit(mjx.kinematics)(mx, mjx.put_data(m, mujoco.MjData(m)).replace(qpos=jnp.asarray(d.qpos)))
-    raw = np.asarray(collision_convex.box_box(mx, dx, KEY, PAIR)[0])
-    measured = np.asarray(box_box_measured(mx, dx, KEY, PAIR)[0])
+    fresh = mujoco.MjData(m)
+    fresh.qpos[:] = d.qpos
+    raw, measured = (np.asarray(x) for x in collide(mjx.put_model(m), mjx.put_data(m, fresh)))
     assert d.ncon == 4 and (raw < 0).sum() == 4
     np.testing.assert_allclose(measured, raw, atol=1e-7)
     np.testing.assert_allclose(np.sort(measured), np.sort(d.contact.dist[:4]), atol=1e-6)

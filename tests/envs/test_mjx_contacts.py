@@ -147,9 +147,6 @@ def test_box_depth_is_opt_in(monkeypatch):
     mjx_contacts.install()  # a later default install keeps it
     assert collision_driver._COLLISION_FUNC[(GeomType.BOX, GeomType.BOX)] is fn
 
-    m, d = _model("corner")
-    out = jax.jit(lambda mx, dx: mjx.forward(mx, dx))(mjx.put_model(m), mjx.put_data(m, d))  # traced anew
-    dist = np.asarray(out._impl.contact.dist)
-    np.testing.assert_allclose(np.sort(dist[dist < 0]), np.sort(d.contact.dist[:d.ncon]), atol=1e-5)
-    r = contact_check.compare(m, [d], batch=4)
+    m, d = _model("corner")  # raw MJX-JAX: 1.3 mm deeper than C (test_contact_check_report)
+    r = contact_check.compare(m, [d], batch=4)  # traces mjx.forward anew, with the table as it is now
     assert r["pairs"]["base|pad"]["depth_diff_mm"] < 1e-3
