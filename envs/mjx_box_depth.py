@@ -8,8 +8,8 @@ measured along *that face's* normal: the depth along the contact normal divided 
 two. A finger pad's corner pressed into a box face comes out too deep: 6.9 mm against C MuJoCo's 5.6 mm
 (pad tilted 20 / 30 degrees), 17.0 against 10.7 mm at 35 / 40 degrees. Over random box-box overlaps the
 deepest point is off by 0.40 mm on average and by up to 3.7 mm (below); on the expert rollouts, a finger pad on
-do_laundry's door panel was up to 5 mm deeper than on C. The normal, the positions and the number of
-points are right; only the depth is not.
+do_laundry's door panel was up to 5 mm deeper than on C. The normals, positions and number of points
+stay MJX-JAX's own (they differ from C's in other ways, README); this module changes only the depth.
 
 ``box_box_measured`` keeps MJX-JAX's contacts and replaces each active contact's depth:
 
