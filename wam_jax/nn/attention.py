@@ -32,5 +32,25 @@ def attention(q: jax.Array, k: jax.Array, v: jax.Array, implementation: str = "x
     """Full (unmasked, non-causal) attention. q (B, Lq, H, D), k/v (B, Lk, H, D) -> (B, Lq, H, D).
 
     Scale 1/sqrt(D). Inputs are used in their dtype (cast them to the compute dtype before calling).
+    With "cudnn", odd sequence lengths go through ``attention_padded_even``: jax's cuDNN VJP rule takes
+    every call for a biased one and refuses odd lengths when differentiated (the Motion DiT's 1 + 16
+    tokens), so such calls are padded to even lengths and the padding is masked out.
     """
+    if implementation == "cudnn" and (q.shape[1] % 2 or k.shape[1] % 2):
+        return attention_padded_even(q, k, v, implementation)
     return jax.nn.dot_product_attention(q, k, v, implementation=implementation)
+
+
+def attention_padded_even(q: jax.Array, k: jax.Array, v: jax.Array, implementation: str) -> jax.Array:
+    """``attention`` with Lq and Lk zero-padded up to even lengths; padded keys are masked through the
+    per-example sequence lengths and padded query rows are dropped, so the result (and its gradient)
+    equals the unpadded attention."""
+    b, lq, lk = q.shape[0], q.shape[1], k.shape[1]
+
+    def pad(x, n):
+        return jnp.pad(x, ((0, 0), (0, n % 2), (0, 0), (0, 0)))
+
+    o = jax.nn.dot_product_attention(
+        pad(q, lq), pad(k, lk), pad(v, lk), implementation=implementation,
+        query_seq_lengths=jnp.full((b,), lq, jnp.int32), key_value_seq_lengths=jnp.full((b,), lk, jnp.int32))
+    return o[:, :lq]

@@ -1,0 +1,38 @@
+"""The padded-to-even attention path (used for odd lengths under cuDNN) equals plain attention, values
+and gradients; on CPU it runs with the XLA implementation, the same masking cuDNN receives."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from wam_jax.nn.attention import attention, attention_padded_even, resolve_attention_impl
+
+
+@pytest.mark.parametrize("lq,lk", [(17, 17), (17, 40), (16, 33)])
+def test_padded_even_matches_plain_attention(lq, lk):
+    kq, kk, kv, kg = jax.random.split(jax.random.key(0), 4)
+    q = jax.random.normal(kq, (2, lq, 3, 8))
+    k = jax.random.normal(kk, (2, lk, 3, 8))
+    v = jax.random.normal(kv, (2, lk, 3, 8))
+    cot = jax.random.normal(kg, (2, lq, 3, 8))
+
+    def loss(fn):
+        return lambda q, k, v: jnp.sum(fn(q, k, v) * cot)
+
+    plain = lambda q, k, v: attention(q, k, v, "xla")  # noqa: E731
+    padded = lambda q, k, v: attention_padded_even(q, k, v, "xla")  # noqa: E731
+    np.testing.assert_allclose(padded(q, k, v), plain(q, k, v), rtol=1e-5, atol=1e-5)
+    g_plain = jax.grad(loss(plain), argnums=(0, 1, 2))(q, k, v)
+    g_padded = jax.grad(loss(padded), argnums=(0, 1, 2))(q, k, v)
+    for a, b in zip(g_padded, g_plain, strict=True):
+        assert a.shape == b.shape
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_resolve_rejects_unknown_and_fp32_cudnn():
+    with pytest.raises(ValueError, match="'auto', 'xla' or 'cudnn'"):
+        resolve_attention_impl("flash", jnp.bfloat16, 64)
+    with pytest.raises(ValueError, match="bf16/fp16"):
+        resolve_attention_impl("cudnn", jnp.float32, 64)
+    assert resolve_attention_impl("auto", jnp.float32, 64) == "xla"
