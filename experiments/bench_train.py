@@ -32,7 +32,7 @@ class BenchArgs:
     steps: int = 5
     warmup: int = 2
     time_budget_s: float = 420.0  # stop trying new batch sizes after this much wall time
-    count_vae_flops: bool = True  # include the frozen VAE forward in model FLOPs (XLA cost analysis)
+    count_vae_flops: bool = True  # include the frozen VAE forward in model FLOPs (counted from its jaxpr)
     profile_vae: bool = True
     out: str = "runs/bench_train.json"
     # "remat:batch" points timed with ONE initialised state (e.g. "full:28 dots:12 none:8"); replaces

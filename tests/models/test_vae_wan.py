@@ -95,23 +95,31 @@ def test_bf16_runs(vae):
     assert z16.dtype == jnp.float32 and rel < 5e-2, rel
 
 
-def test_one_frame_conv_fast_path_equals_padded_3d_conv():
-    """CausalConv3d on a one-frame clip takes the 2D last-tap path; it must equal the causal 3D conv
-    (zero front padding) computed explicitly, for odd spatial kernels and spatial strides."""
+def test_conv_paths_equal_the_3d_conv():
+    """Every CausalConv3d path (one-frame last tap, one-temporal-tap per frame, temporal taps folded into
+    channels of a 2D conv, temporal stride 2 unpadded) equals lax's 3D conv computed explicitly."""
     from wam_jax.models.vae import CausalConv3d
 
     rs = np.random.default_rng(0)
-    for kernel, stride in (((3, 3, 3), (1, 1, 1)), ((3, 1, 1), (1, 1, 1)), ((1, 3, 3), (1, 2, 2))):
-        conv = CausalConv3d(features=5, kernel=kernel, stride=stride)
-        x = jnp.asarray(rs.normal(size=(2, 1, 9, 7, 4)), jnp.float32)
+    cases = [((3, 3, 3), (1, 1, 1), True, 1), ((3, 1, 1), (1, 1, 1), True, 1), ((1, 3, 3), (1, 2, 2), True, 1),
+             ((3, 3, 3), (1, 1, 1), True, 5), ((3, 1, 1), (1, 1, 1), True, 4), ((1, 3, 3), (1, 2, 2), False, 5),
+             ((3, 1, 1), (2, 1, 1), False, 5), ((3, 1, 1), (2, 1, 1), False, 8), ((3, 3, 3), (1, 2, 2), True, 3)]
+    for kernel, stride, causal_pad, frames in cases:
+        conv = CausalConv3d(features=5, kernel=kernel, stride=stride, causal_pad=causal_pad)
+        x = jnp.asarray(rs.normal(size=(2, frames, 9, 7, 4)), jnp.float32)
         params = conv.init(jax.random.PRNGKey(0), x)
         params = jax.tree_util.tree_map(lambda a: jnp.asarray(rs.normal(size=a.shape), jnp.float32),
                                         nn.unbox(params))
-        fast = conv.apply(params, x)
+        out = conv.apply(params, x)
         kt, kh, kw = kernel
         w, b = params["params"]["kernel"], params["params"]["bias"]
+        pad = [(kt - 1, 0), (kh // 2, kh // 2), (kw // 2, kw // 2)] if causal_pad else [(0, 0)] * 3
         ref = jax.lax.conv_general_dilated(
-            x, w, window_strides=stride, padding=[(kt - 1, 0), (kh // 2, kh // 2), (kw // 2, kw // 2)],
+            x, w, window_strides=stride, padding=pad,
             dimension_numbers=("NDHWC", "DHWIO", "NDHWC"), precision="highest") + b
-        assert fast.shape == ref.shape
-        np.testing.assert_allclose(np.asarray(fast), np.asarray(ref), rtol=1e-5, atol=1e-5)
+        assert out.shape == ref.shape, (kernel, stride, frames)
+        np.testing.assert_allclose(np.asarray(out), np.asarray(ref), rtol=1e-4, atol=1e-4,
+                                   err_msg=f"{kernel} {stride} {frames}")
+    with pytest.raises(ValueError, match="fewer than the 3 temporal taps"):
+        conv = CausalConv3d(features=5, kernel=(3, 1, 1), stride=(2, 1, 1), causal_pad=False)
+        conv.init(jax.random.PRNGKey(0), jnp.zeros((1, 2, 4, 4, 4)))

@@ -97,6 +97,39 @@ def test_flop_count_of_the_full_size_video_pass():
     assert metrics.peak_flops("NVIDIA H100 80GB HBM3") == 989.4e12 and metrics.peak_flops("cpu") is None
 
 
+def test_jaxpr_flop_counter_on_known_ops_and_the_full_size_model():
+    import jax
+    import jax.numpy as jnp
+
+    S = jax.ShapeDtypeStruct
+    # conv: 2 x out elements x taps x in channels; dot: 2 x M x N x K; a scan counts its body per step
+    conv = lambda x, w: jax.lax.conv_general_dilated(x, w, (1, 1), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC"))  # noqa: E731
+    assert metrics.jaxpr_matmul_flops(conv, S((2, 8, 6, 4), jnp.float32), S((3, 3, 4, 5), jnp.float32)) \
+        == 2 * (2 * 8 * 6 * 5) * 9 * 4
+    scan = lambda a, b: jax.lax.scan(lambda c, _: (c @ b, None), a, None, length=3)[0]  # noqa: E731
+    assert metrics.jaxpr_matmul_flops(scan, S((7, 5), jnp.float32), S((5, 5), jnp.float32)) == 3 * 2 * 7 * 5 * 5
+    branches = lambda p, a: jax.lax.cond(p, lambda x: x @ x, lambda x: x, a)  # noqa: E731
+    assert metrics.jaxpr_matmul_flops(branches, S((), jnp.bool_), S((4, 4), jnp.float32)) == 2 * 4 * 4 * 4
+
+    # the analytic count of the full-size Video-DiT passes equals the count of the real model's jaxpr
+    from wam_jax.models.video_dit import VideoDiT
+
+    m = configs.cosmos2b().model
+    t, h, w = metrics.latent_grid(m)
+    args = (S((1, t, h, w, m.video.latent_channels), jnp.float32), S((1, t), jnp.float32), S((1, t), jnp.float32),
+            S((1, m.text.max_tokens, m.video.text_embed_dim), jnp.bfloat16))
+    model = VideoDiT(m.video)
+    params = jax.eval_shape(lambda *a: model.init(jax.random.PRNGKey(0), *a), *args)
+    full = metrics.jaxpr_matmul_flops(lambda p, *a: model.apply(p, *a), params, *args)
+    assert full == pytest.approx(metrics.video_pass_flops(m) + metrics.text_projection_flops(m), rel=1e-6)
+    hooked = metrics.jaxpr_matmul_flops(lambda p, *a: model.apply(p, *a, stop_after_block=m.video.hook_block),
+                                        params, *args)
+    assert hooked == pytest.approx(metrics.video_pass_flops(m, m.video.hook_block + 1)
+                                   + metrics.text_projection_flops(m), rel=1e-6)
+    # the frozen VAE encode of the 9-frame window costs about one Video-DiT pass (GPU cost analysis: ~0)
+    assert 1.5e12 < metrics.vae_encode_flops(m) < 3e12
+
+
 def test_hlo_collective_parser():
     hlo = """
   %ag = bf16[8,2048]{1,0} all-gather(bf16[1,2048]{1,0} %p), replica_groups={}

@@ -67,15 +67,25 @@ class CausalConv3d(nn.Module):
                 preferred_element_type=self.dtype,
             )
             return (y + b.astype(self.dtype)).reshape((bsz, f) + y.shape[1:])
+        # Any other case (kt > 1 over several frames, or a temporal stride): the kt temporal taps are
+        # concatenated along channels and run as ONE 2D NHWC conv with kh x kw x (kt C) taps. XLA lowers
+        # a bf16 3D conv to cuDNN with NCDHW <-> NDHWC transposes around it (38 ms of a 692 ms stage-2
+        # step on an H200, session 17); the 2D form has none and the same FLOPs.
         if self.causal_pad:
-            pad = [(kt - 1, 0), (kh // 2, kh // 2), (kw // 2, kw // 2)]
-        else:
-            pad = [(0, 0)] * 3
+            x = jnp.pad(x, ((0, 0), (kt - 1, 0), (0, 0), (0, 0), (0, 0)))
+        st = self.stride[0]
+        bsz, c = x.shape[0], x.shape[-1]
+        f_out = (x.shape[1] - kt) // st + 1
+        if f_out < 1:
+            raise ValueError(f"CausalConv3d: {x.shape[1]} (padded) frames are fewer than the {kt} temporal taps")
+        stop = st * (f_out - 1) + 1
+        taps = jnp.concatenate([x[:, dt:dt + stop:st] for dt in range(kt)], axis=-1).astype(self.dtype)
+        w2d = w.transpose(1, 2, 0, 3, 4).reshape(kh, kw, kt * c, self.features).astype(self.dtype)
         y = jax.lax.conv_general_dilated(
-            x.astype(self.dtype), w.astype(self.dtype), window_strides=self.stride, padding=pad,
-            dimension_numbers=("NDHWC", "DHWIO", "NDHWC"), preferred_element_type=self.dtype,
+            taps.reshape((bsz * f_out,) + taps.shape[2:]), w2d, window_strides=self.stride[1:],
+            padding=spatial_pad, dimension_numbers=("NHWC", "HWIO", "NHWC"), preferred_element_type=self.dtype,
         )
-        return y + b.astype(self.dtype)
+        return (y + b.astype(self.dtype)).reshape((bsz, f_out) + y.shape[1:])
 
 
 class ChannelRMSNorm(nn.Module):

@@ -5,7 +5,9 @@ product, what the MFU convention counts; elementwise work and rematerialised rec
 follow exactly the passes ``MotionWAM.loss`` runs:
 
   * frozen VAE encode of the F-frame window (forward only). Convolutions are awkward to count by hand,
-    so :func:`vae_encode_flops` asks XLA's HLO cost analysis of the encoder alone (no compile needed);
+    so :func:`vae_encode_flops` counts the encoder's jaxpr (:func:`jaxpr_matmul_flops`: every conv and
+    dot, 2 x output elements x taps x input channels). XLA's cost analysis is not used: the compiled GPU
+    module counts cuDNN convs as zero (7.9 GFLOP for the 2.3 TFLOP encoder, session 17);
   * stage >= 1: one full Video-DiT pass (all blocks + final layer) for the video FM loss, fwd + bwd;
   * stage >= 2: the hooked feature pass (``hook_block + 1`` blocks; ``future_flow_steps - 1`` extra full
     passes first), fwd + bwd unless ``detach_video_features`` (then fwd only); the Motion-DiT context
@@ -121,7 +123,7 @@ def motion_velocity_flops(m: ModelConfig) -> float:
 
 
 def vae_encode_flops(m: ModelConfig) -> float:
-    """Forward FLOPs of the VAE encoder for one F-frame window (XLA HLO cost analysis, no compile)."""
+    """Forward FLOPs of the VAE encoder for one F-frame window, counted from its jaxpr (backend-free)."""
     import jax
     import jax.numpy as jnp
 
@@ -132,20 +134,48 @@ def vae_encode_flops(m: ModelConfig) -> float:
     x = jax.ShapeDtypeStruct((1, w.num_frames, w.image_size, w.image_size * w.num_views, 3), jnp.float32)
     params = jax.eval_shape(lambda: vae.init(jax.random.PRNGKey(0), jnp.zeros(x.shape, x.dtype),
                                              method=WanVAE.encode))
-    lowered = jax.jit(lambda p, a: vae.apply(p, a, method=WanVAE.encode)).lower(params, x)
-    cost = _first(lowered.cost_analysis())
-    if not cost:  # some backends (jax 0.11 GPU) only analyse compiled executables
-        cost = _first(lowered.compile().cost_analysis())
-    if not cost or "flops" not in cost:
-        raise RuntimeError("XLA cost analysis returned no FLOP count for the VAE encoder; run with "
-                           "--run.no-count-vae-flops (MFU then excludes the frozen VAE forward)")
-    return float(cost["flops"])
+    return jaxpr_matmul_flops(lambda p, a: vae.apply(p, a, method=WanVAE.encode), params, x)
 
 
-def _first(cost):
-    if isinstance(cost, list | tuple):
-        return cost[0] if cost else None
-    return cost
+def jaxpr_matmul_flops(fn, *args) -> float:
+    """FLOPs of every ``dot_general`` and ``conv_general_dilated`` in ``fn``'s jaxpr (2 per multiply-add,
+    padded taps included), recursing into nested jaxprs (jit, remat, custom rules; a scan counts its body
+    ``length`` times, a cond its costliest branch). ``args`` may be ``jax.ShapeDtypeStruct``s: nothing is compiled or run."""
+    import jax
+
+    return _count_jaxpr(jax.make_jaxpr(fn)(*args).jaxpr)
+
+
+def _count_jaxpr(jaxpr) -> float:
+    import math
+
+    total = 0.0
+    for eqn in jaxpr.eqns:
+        name = eqn.primitive.name
+        if name == "dot_general":
+            (lhs_contract, _), _ = eqn.params["dimension_numbers"]
+            k = math.prod(eqn.invars[0].aval.shape[d] for d in lhs_contract)
+            total += 2.0 * math.prod(eqn.outvars[0].aval.shape) * k
+        elif name == "conv_general_dilated":
+            rhs = eqn.invars[1].aval.shape
+            spec = eqn.params["dimension_numbers"].rhs_spec  # (out feature, in feature, spatial...)
+            taps = math.prod(rhs[d] for d in spec[2:]) * rhs[spec[1]]
+            total += 2.0 * math.prod(eqn.outvars[0].aval.shape) * taps
+        if name == "cond":  # one branch runs: count the costliest
+            total += max(_count_jaxpr(b.jaxpr) for b in eqn.params["branches"])
+            continue
+        repeat = eqn.params.get("length", 1) if name == "scan" else 1
+        for sub in _sub_jaxprs(eqn):
+            total += repeat * _count_jaxpr(sub)
+    return total
+
+
+def _sub_jaxprs(eqn):
+    for value in eqn.params.values():
+        for v in value if isinstance(value, tuple | list) else (value,):
+            inner = getattr(v, "jaxpr", v)  # ClosedJaxpr -> Jaxpr
+            if hasattr(inner, "eqns"):
+                yield inner
 
 
 @dataclasses.dataclass(frozen=True)
