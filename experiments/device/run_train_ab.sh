@@ -1,0 +1,20 @@
+#!/bin/bash
+# One GPU call (carry [".whl_min", ".old"], timeout 590): the frozen VAE encode of a stage-2 batch timed in
+# an older tree and this one (old, new, old, new on one machine), then this tree's full-size stage-2 step
+# (SWEEP, default dots:20) with a trace. Build .old first (see run_ab.sh).
+set -x
+python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl_min/*.whl
+export PYTHONPATH=/tmp/site PYTHONUNBUFFERED=1
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > $OUT/gpu.txt
+V="from wam_jax import configs; from wam_jax.train import bench; import json; print('VAE', json.dumps(bench.bench_vae_encode(configs.get_config('cosmos2b'), ${VAE_BATCH:-20}, steps=5)))"
+for i in 1 2; do
+  (cd .old && timeout 90 python3 -c "$V" 2>&1 | grep VAE | sed 's/^/old /')
+  timeout 90 python3 -c "$V" 2>&1 | grep VAE | sed 's/^/new /'
+done | tee $OUT/vae_ab.txt
+timeout ${TRAIN_S:-380} python3 -m experiments.bench_train --run.out $OUT/bench_train.json --run.sweep ${SWEEP:-dots:20} \
+  --run.steps 3 --run.warmup 1 --run.no-profile-vae --run.trace-dir /tmp/trace_train > $OUT/bench_train.log 2>&1
+tail -32 $OUT/bench_train.log
+for d in /tmp/trace_train/*/; do
+  n=$(basename $d); T=$(find $d -name perfetto_trace.json.gz | tail -1)
+  [ -n "$T" ] && cp "$T" $OUT/${n}_trace.json.gz; cp $d/*.hlo.txt.gz $OUT/ 2>/dev/null
+done
