@@ -7,7 +7,7 @@ python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl_min/*.whl
 export PYTHONPATH=/tmp/site PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > $OUT/gpu.txt
 V="from wam_jax import configs; from wam_jax.train import bench; import json; print('VAE', json.dumps(bench.bench_vae_encode(configs.get_config('cosmos2b'), ${VAE_BATCH:-20}, steps=5)))"
-for i in 1 2; do
+for i in $(seq ${VAE_REPS:-1}); do
   (cd .old && timeout 90 python3 -c "$V" 2>&1 | grep VAE | sed 's/^/old /')
   timeout 90 python3 -c "$V" 2>&1 | grep VAE | sed 's/^/new /'
 done | tee $OUT/vae_ab.txt
