@@ -554,8 +554,12 @@ def run(cfg, args: BenchArgs) -> dict:
             ratios[f"torch_{tname.replace('/', '_')}_over_jax_chunk"] = tt[tname]["median_ms"] / jt["chunk"]["median_ms"]
     res["ratios"] = ratios
     best = min(v["median_ms"] for k, v in jt.items() if k.startswith("chunk") and "iterative" not in k)
-    verdict = ("MET" if best <= 10.0 else "MISSED") if (cfg.name == "cosmos2b" and res["backend"] == "gpu") \
-        else "n/a (the goal is for cosmos2b on one H100/H200)"
+    if cfg.name != "cosmos2b" or res["backend"] != "gpu":
+        verdict = "n/a (the goal is for cosmos2b on one H100)"
+    elif "H100" not in str(res["device"]):  # the goal names its card; an H200 has faster HBM
+        verdict = f"not judged ({'under' if best <= 10.0 else 'over'} 10 ms here; the goal is on an H100)"
+    else:
+        verdict = "MET" if best <= 10.0 else "MISSED"
     res["goal"] = (f"goal >= 100 Hz (10 ms) per chunk: {verdict} "
                    f"(best JAX chunk {best:.2f} ms = {1e3 / best:.1f} Hz on {res['device']})")
     dump()

@@ -4,15 +4,21 @@
     summary = profile_calls((jitted_fn, args), "chunk", "/tmp/prof", jax.block_until_ready, calls=5)
 
 Reads the Perfetto trace that ``jax.profiler.trace(create_perfetto_trace=True)`` writes; also saves the
-optimised HLO of the traced program next to it (to map fusion names in the trace to ops).
+optimised HLO of the traced program next to it, which :func:`scope_breakdown` uses to charge every kernel
+(also those inside CUDA graphs, which carry no op name in the trace) to a model scope, a direction
+(forward / backward) and a kind (GEMM, attention, conv layout transpose, copy, elementwise). Offline:
+
+    python -m wam_jax.trace_summary perfetto_trace.json.gz program.hlo.txt.gz --calls 2
 """
 
 from __future__ import annotations
 
+import argparse
 import glob
 import gzip
 import json
 import os
+import re
 
 import numpy as np
 
@@ -69,7 +75,69 @@ def profile_calls(stage, name: str, log_dir: str, sync, calls: int = 5, top: int
                                     and (e.get("pid"), e.get("tid")) == busiest])
     out["host"] = host_summary([e for e in events if e.get("ph") == "X" and "dur" in e
                                  and e.get("pid") not in dev_pids], calls)
+    if out["threads"] and "hlo_error" not in out:
+        out["by_scope"] = scope_breakdown([e for e in events if e.get("ph") == "X" and "dur" in e
+                                           and (e.get("pid"), e.get("tid")) == busiest], text, calls)
     return out
+
+
+# Model scopes, first match wins, tested against a kernel's op_name (the jax name stack of its HLO op).
+DEFAULT_SCOPES = (("vae", "vae."), ("motion", "motion."), ("motion", "motion_loss"),
+                  ("video_features", "video_features"), ("video_loss", "video_loss"), ("video", "video"),
+                  ("text", "text"))
+
+
+def hlo_op_names(hlo_text: str) -> dict[str, str]:
+    """Instruction name -> op_name metadata of every instruction in an HLO module's text."""
+    pat = re.compile(r'^\s*(?:ROOT )?%?([\w.\-]+) = [^\n]*?metadata=\{[^}]*?op_name="([^"]*)"', re.M)
+    out: dict[str, str] = {}
+    for m in pat.finditer(hlo_text):
+        out.setdefault(m.group(1), m.group(2))
+    return out
+
+
+def kernel_kind(kernel: str) -> str:
+    """Coarse kind of a GPU kernel from its name."""
+    k = kernel.lower()
+    if "sdpa" in k or "flash" in k or "cudnn::fusion" in k:
+        return "attention"
+    if "nchwtonhwc" in k or "nhwctonchw" in k:
+        return "conv_layout"
+    if "nvjet" in k or "gemm" in k or "xmma" in k or "cutlass" in k or "cublas" in k:
+        return "gemm"
+    if "memcpy" in k or "memset" in k:
+        return "copy"
+    return "elementwise"
+
+
+def scope_breakdown(kernels: list[dict], hlo_text: str, calls: int,
+                    scopes: tuple[tuple[str, str], ...] = DEFAULT_SCOPES) -> dict:
+    """Device ms per call by (scope, direction, kind). A kernel's op_name comes from its event's ``name``
+    arg, else from the HLO instruction its kernel name spells (``loop_convert_fusion_22`` ->
+    ``loop_convert_fusion.22``), else from its ``hlo_op``; library kernels inside a CUDA graph (cuBLAS,
+    cuDNN) have none of these and count as "unmapped". Backward = a ``transpose(`` in the name stack."""
+    ops = hlo_op_names(hlo_text)
+    rows: dict[tuple[str, str, str], float] = {}
+    for e in kernels:
+        args = e.get("args", {})
+        name = e.get("name", "?")
+        op = args.get("name") or ops.get(re.sub(r"_(\d+)$", r".\1", name)) or ops.get(name) \
+            or ops.get(args.get("hlo_op", ""), "")
+        if not op:
+            scope = "unmapped"
+        else:
+            scope = next((label for label, sub in scopes if sub in op), "other")
+        direction = "?" if not op else "backward" if "transpose(" in op else "forward"
+        key = (scope, direction, kernel_kind(name))
+        rows[key] = rows.get(key, 0.0) + float(e["dur"])
+    total = sum(rows.values())
+    table = [{"scope": s, "direction": d, "kind": k, "ms_per_call": us / 1e3 / calls,
+              "share": us / total if total else 0.0}
+             for (s, d, k), us in sorted(rows.items(), key=lambda kv: -kv[1])]
+    by_kind: dict[str, float] = {}
+    for r in table:
+        by_kind[r["kind"]] = by_kind.get(r["kind"], 0.0) + r["ms_per_call"]
+    return {"busy_ms_per_call": total / 1e3 / calls, "by_kind_ms_per_call": by_kind, "rows": table}
 
 
 def gap_summary(kernels: list[dict], call_gap_us: float = 150.0) -> dict:
@@ -109,3 +177,45 @@ def host_summary(events: list[dict], calls: int, top: int = 15) -> list[dict]:
         acc.setdefault(e.get("name", "?")[:120], []).append(float(e["dur"]))
     rows = sorted(acc.items(), key=lambda kv: -sum(kv[1]))[:top]
     return [{"name": k, "ms_per_call": sum(v) / 1e3 / calls, "count_per_call": len(v) / calls} for k, v in rows]
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description="Device time of a Perfetto trace by model scope, direction "
+                                 "and kernel kind (the busiest device lane).")
+    ap.add_argument("trace", help="perfetto_trace.json.gz written by jax.profiler")
+    ap.add_argument("hlo", help="the traced program's optimised HLO text (.txt or .txt.gz)")
+    ap.add_argument("--calls", type=int, default=1, help="how many calls (steps) the trace holds")
+    ap.add_argument("--module", default="", help="only kernels of HLO modules whose name starts with this")
+    ap.add_argument("--top", type=int, default=30)
+    a = ap.parse_args(argv)
+    opener = gzip.open if a.trace.endswith(".gz") else open
+    with opener(a.trace, "rt") as f:
+        trace = json.load(f)
+    opener = gzip.open if a.hlo.endswith(".gz") else open
+    with opener(a.hlo, "rt") as f:
+        hlo = f.read()
+    events = [e for e in (trace["traceEvents"] if isinstance(trace, dict) else trace)
+              if e.get("ph") == "X" and "dur" in e]
+    names = {e.get("pid"): e.get("args", {}).get("name", "") for e in
+             (trace["traceEvents"] if isinstance(trace, dict) else trace)
+             if e.get("ph") == "M" and e.get("name") == "process_name"}
+    lanes: dict[tuple, float] = {}
+    for e in events:
+        if "host" not in names.get(e.get("pid"), "").lower():
+            lanes[(e.get("pid"), e.get("tid"))] = lanes.get((e.get("pid"), e.get("tid")), 0.0) + float(e["dur"])
+    if not lanes:
+        raise SystemExit(f"{a.trace}: no device events (is this a jax.profiler Perfetto trace?)")
+    busiest = max(lanes, key=lanes.get)
+    kernels = [e for e in events if (e.get("pid"), e.get("tid")) == busiest
+               and e.get("args", {}).get("hlo_module", "").startswith(a.module)]
+    out = scope_breakdown(kernels, hlo, a.calls)
+    print(f"busy {out['busy_ms_per_call']:.1f} ms per call; by kind: "
+          + ", ".join(f"{k} {v:.1f}" for k, v in sorted(out["by_kind_ms_per_call"].items(), key=lambda kv: -kv[1])))
+    print(f"{'ms/call':>9} {'share':>6}  scope / direction / kind")
+    for r in out["rows"][:a.top]:
+        print(f"{r['ms_per_call']:9.2f} {r['share']:6.1%}  {r['scope']} / {r['direction']} / {r['kind']}")
+    return out
+
+
+if __name__ == "__main__":
+    main()
