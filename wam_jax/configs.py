@@ -73,6 +73,11 @@ class VAEConfig:
     temporal_downsample: tuple[bool, ...] = (False, True, True)
     latents_mean: tuple[float, ...] = WAN21_LATENTS_MEAN
     latents_std: tuple[float, ...] = WAN21_LATENTS_STD
+    # How convs run: "lax" (lax.conv_general_dilated: cuDNN on GPU) or "gemm" (the taps gathered along
+    # channels, im2col, then one matmul: on GPU a GEMM that XLA captures into its CUDA graphs, where cuDNN
+    # convs are launched one by one from the host). "gemm" holds kh x kw x kt copies of each conv input:
+    # meant for the policy's one-frame encode, not for training's 9-frame batches. Same numbers either way.
+    conv_impl: str = "lax"
 
 
 @dataclass(frozen=True)

@@ -3,6 +3,8 @@ normalisation, input validation, logical axes. Numerics vs diffusers are in test
 
 from __future__ import annotations
 
+import itertools
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -97,15 +99,15 @@ def test_bf16_runs(vae):
 
 def test_conv_paths_equal_the_3d_conv():
     """Every CausalConv3d path (one-frame last tap, one-temporal-tap per frame, temporal taps folded into
-    channels of a 2D conv, temporal stride 2 unpadded) equals lax's 3D conv computed explicitly."""
+    channels of a 2D conv, temporal stride 2 unpadded), with either conv_impl, equals lax's 3D conv."""
     from wam_jax.models.vae import CausalConv3d
 
     rs = np.random.default_rng(0)
     cases = [((3, 3, 3), (1, 1, 1), True, 1), ((3, 1, 1), (1, 1, 1), True, 1), ((1, 3, 3), (1, 2, 2), True, 1),
              ((3, 3, 3), (1, 1, 1), True, 5), ((3, 1, 1), (1, 1, 1), True, 4), ((1, 3, 3), (1, 2, 2), False, 5),
              ((3, 1, 1), (2, 1, 1), False, 5), ((3, 1, 1), (2, 1, 1), False, 8), ((3, 3, 3), (1, 2, 2), True, 3)]
-    for kernel, stride, causal_pad, frames in cases:
-        conv = CausalConv3d(features=5, kernel=kernel, stride=stride, causal_pad=causal_pad)
+    for (kernel, stride, causal_pad, frames), impl in itertools.product(cases, ("lax", "gemm")):
+        conv = CausalConv3d(features=5, kernel=kernel, stride=stride, causal_pad=causal_pad, conv_impl=impl)
         x = jnp.asarray(rs.normal(size=(2, frames, 9, 7, 4)), jnp.float32)
         params = conv.init(jax.random.PRNGKey(0), x)
         params = jax.tree_util.tree_map(lambda a: jnp.asarray(rs.normal(size=a.shape), jnp.float32),
@@ -119,7 +121,21 @@ def test_conv_paths_equal_the_3d_conv():
             dimension_numbers=("NDHWC", "DHWIO", "NDHWC"), precision="highest") + b
         assert out.shape == ref.shape, (kernel, stride, frames)
         np.testing.assert_allclose(np.asarray(out), np.asarray(ref), rtol=1e-4, atol=1e-4,
-                                   err_msg=f"{kernel} {stride} {frames}")
+                                   err_msg=f"{kernel} {stride} {frames} {impl}")
     with pytest.raises(ValueError, match="fewer than the 3 temporal taps"):
         conv = CausalConv3d(features=5, kernel=(3, 1, 1), stride=(2, 1, 1), causal_pad=False)
         conv.init(jax.random.PRNGKey(0), jnp.zeros((1, 2, 4, 4, 4)))
+
+
+def test_gemm_conv_impl_encodes_like_lax(vae):
+    """VAEConfig.conv_impl="gemm" (im2col + one matmul per conv) gives the lax convs' latents on a 5-frame
+    clip (every conv shape, decoder ones included, is compared one by one in test_conv_paths_...)."""
+    import dataclasses
+
+    cfg, _, _, params, enc = vae[:5]
+    gemm = WanVAE(dataclasses.replace(cfg, conv_impl="gemm"))
+    video = vae[6][:1, :5]
+    z = jax.jit(lambda p, v: gemm.apply(p, v, method=WanVAE.encode))(params, video)
+    np.testing.assert_allclose(np.asarray(z), np.asarray(enc(params, video)), rtol=1e-4, atol=1e-4)
+    with pytest.raises(ValueError, match="VAEConfig.conv_impl must be one of"):
+        WanVAE(dataclasses.replace(cfg, conv_impl="winograd")).apply(params, video, method=WanVAE.encode)

@@ -34,6 +34,29 @@ def frames_to_unit(frames: Any) -> jax.Array:
     return frames.astype(jnp.float32) / 127.5 - 1.0
 
 
+CONV_IMPLS = ("lax", "gemm")
+
+
+def conv2d_nhwc(x: jax.Array, w: jax.Array, strides, padding, dtype, impl: str) -> jax.Array:
+    """2D conv, x (N, H, W, Cin), w (kh, kw, Cin, Cout) HWIO, padding ((top, bottom), (left, right))
+    -> (N, Ho, Wo, Cout) in ``dtype``. ``impl`` "lax": ``lax.conv_general_dilated``; "gemm": the kh x kw
+    shifted (strided) windows concatenated along channels, then one matmul with K = kh kw Cin."""
+    if impl == "lax":
+        return jax.lax.conv_general_dilated(x, w, window_strides=strides, padding=padding,
+                                            dimension_numbers=("NHWC", "HWIO", "NHWC"),
+                                            preferred_element_type=dtype)
+    if impl != "gemm":
+        raise ValueError(f"VAEConfig.conv_impl must be one of {CONV_IMPLS}, got {impl!r}")
+    kh, kw, cin, cout = w.shape
+    sh, sw = strides
+    x = jnp.pad(x, ((0, 0), tuple(padding[0]), tuple(padding[1]), (0, 0)))
+    ho, wo = (x.shape[1] - kh) // sh + 1, (x.shape[2] - kw) // sw + 1
+    cols = [x[:, i:i + sh * (ho - 1) + 1:sh, j:j + sw * (wo - 1) + 1:sw] for i in range(kh) for j in range(kw)]
+    patches = cols[0] if len(cols) == 1 else jnp.concatenate(cols, axis=-1)  # (N, Ho, Wo, kh kw Cin)
+    return jax.lax.dot_general(patches, w.reshape(kh * kw * cin, cout), (((3,), (0,)), ((), ())),
+                               preferred_element_type=dtype)
+
+
 class CausalConv3d(nn.Module):
     """3D conv on (B, F, H, W, C); kernel (kt, kh, kw) stored DHWIO with axes (.., conv_in, conv_out).
 
@@ -46,6 +69,7 @@ class CausalConv3d(nn.Module):
     stride: tuple[int, int, int] = (1, 1, 1)
     causal_pad: bool = True
     dtype: Any = jnp.float32
+    conv_impl: str = "lax"  # VAEConfig.conv_impl
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -61,11 +85,8 @@ class CausalConv3d(nn.Module):
             # padding. Frames fold into the batch. The 2D NHWC conv kernels are much better tuned: run as
             # 3D (NCDHW in XLA's layout), the stride-2 downsample convs got cuDNN layout transposes.
             bsz, f = x.shape[:2]
-            y = jax.lax.conv_general_dilated(
-                x.reshape((bsz * f,) + x.shape[2:]).astype(self.dtype), w[kt - 1].astype(self.dtype),
-                window_strides=self.stride[1:], padding=spatial_pad, dimension_numbers=("NHWC", "HWIO", "NHWC"),
-                preferred_element_type=self.dtype,
-            )
+            y = conv2d_nhwc(x.reshape((bsz * f,) + x.shape[2:]).astype(self.dtype), w[kt - 1].astype(self.dtype),
+                            self.stride[1:], spatial_pad, self.dtype, self.conv_impl)
             return (y + b.astype(self.dtype)).reshape((bsz, f) + y.shape[1:])
         # Any other case (kt > 1 over several frames, or a temporal stride): the kt temporal taps are
         # concatenated along channels and run as ONE 2D NHWC conv with kh x kw x (kt C) taps. XLA lowers
@@ -81,10 +102,8 @@ class CausalConv3d(nn.Module):
         stop = st * (f_out - 1) + 1
         taps = jnp.concatenate([x[:, dt:dt + stop:st] for dt in range(kt)], axis=-1).astype(self.dtype)
         w2d = w.transpose(1, 2, 0, 3, 4).reshape(kh, kw, kt * c, self.features).astype(self.dtype)
-        y = jax.lax.conv_general_dilated(
-            taps.reshape((bsz * f_out,) + taps.shape[2:]), w2d, window_strides=self.stride[1:],
-            padding=spatial_pad, dimension_numbers=("NHWC", "HWIO", "NHWC"), preferred_element_type=self.dtype,
-        )
+        y = conv2d_nhwc(taps.reshape((bsz * f_out,) + taps.shape[2:]), w2d, self.stride[1:], spatial_pad,
+                        self.dtype, self.conv_impl)
         return (y + b.astype(self.dtype)).reshape((bsz, f_out) + y.shape[1:])
 
 
@@ -107,18 +126,19 @@ class ResidualBlock(nn.Module):
 
     out_dim: int
     dtype: Any = jnp.float32
+    conv_impl: str = "lax"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         dt = self.dtype
         if x.shape[-1] != self.out_dim:
-            h = CausalConv3d(self.out_dim, (1, 1, 1), dtype=dt, name="shortcut")(x)
+            h = CausalConv3d(self.out_dim, (1, 1, 1), dtype=dt, conv_impl=self.conv_impl, name="shortcut")(x)
         else:
             h = x
         y = nn.silu(ChannelRMSNorm(dt, name="norm1")(x))
-        y = CausalConv3d(self.out_dim, dtype=dt, name="conv1")(y)
+        y = CausalConv3d(self.out_dim, dtype=dt, conv_impl=self.conv_impl, name="conv1")(y)
         y = nn.silu(ChannelRMSNorm(dt, name="norm2")(y))
-        y = CausalConv3d(self.out_dim, dtype=dt, name="conv2")(y)
+        y = CausalConv3d(self.out_dim, dtype=dt, conv_impl=self.conv_impl, name="conv2")(y)
         return y + h
 
 
@@ -145,26 +165,30 @@ class Resample(nn.Module):
 
     mode: str
     dtype: Any = jnp.float32
+    conv_impl: str = "lax"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         b, f, h, w, c = x.shape
         dt = self.dtype
         if self.mode == "upsample3d" and f > 1:
-            y = CausalConv3d(2 * c, (3, 1, 1), dtype=dt, name="time_conv")(x[:, 1:])
+            y = CausalConv3d(2 * c, (3, 1, 1), dtype=dt, conv_impl=self.conv_impl, name="time_conv")(x[:, 1:])
             y = y.reshape(b, f - 1, h, w, 2, c).transpose(0, 1, 4, 2, 3, 5).reshape(b, 2 * (f - 1), h, w, c)
             x = jnp.concatenate([x[:, :1].astype(y.dtype), y], axis=1)
         elif self.mode == "upsample3d" and self.is_initializing():
-            CausalConv3d(2 * c, (3, 1, 1), dtype=dt, name="time_conv")(jnp.zeros((b, 1, h, w, c), x.dtype))
+            CausalConv3d(2 * c, (3, 1, 1), dtype=dt, conv_impl=self.conv_impl, name="time_conv")(
+                jnp.zeros((b, 1, h, w, c), x.dtype))
         if self.mode.startswith("upsample"):
             x = jnp.repeat(jnp.repeat(x, 2, axis=2), 2, axis=3)  # nearest(-exact) x2
-            return CausalConv3d(c // 2, (1, 3, 3), dtype=dt, name="conv")(x)
+            return CausalConv3d(c // 2, (1, 3, 3), dtype=dt, conv_impl=self.conv_impl, name="conv")(x)
         if self.mode not in ("downsample2d", "downsample3d"):
             raise ValueError(f"unknown resample mode {self.mode!r}")
         x = jnp.pad(x, ((0, 0), (0, 0), (0, 1), (0, 1), (0, 0)))
-        x = CausalConv3d(c, (1, 3, 3), (1, 2, 2), causal_pad=False, dtype=dt, name="conv")(x)
+        x = CausalConv3d(c, (1, 3, 3), (1, 2, 2), causal_pad=False, dtype=dt, conv_impl=self.conv_impl,
+                         name="conv")(x)
         if self.mode == "downsample3d":
-            tc = CausalConv3d(c, (3, 1, 1), (2, 1, 1), causal_pad=False, dtype=dt, name="time_conv")
+            tc = CausalConv3d(c, (3, 1, 1), (2, 1, 1), causal_pad=False, dtype=dt, conv_impl=self.conv_impl,
+                              name="time_conv")
             if f >= 3:
                 x = jnp.concatenate([x[:, :1], tc(x).astype(x.dtype)], axis=1)
             elif self.is_initializing():
@@ -172,10 +196,10 @@ class Resample(nn.Module):
         return x
 
 
-def _mid(x, dtype, name):
-    x = ResidualBlock(x.shape[-1], dtype, name=f"{name}_res_0")(x)
+def _mid(x, dtype, name, conv_impl):
+    x = ResidualBlock(x.shape[-1], dtype, conv_impl, name=f"{name}_res_0")(x)
     x = AttentionBlock(dtype, name=f"{name}_attn")(x)
-    return ResidualBlock(x.shape[-1], dtype, name=f"{name}_res_1")(x)
+    return ResidualBlock(x.shape[-1], dtype, conv_impl, name=f"{name}_res_1")(x)
 
 
 class Encoder(nn.Module):
@@ -186,19 +210,19 @@ class Encoder(nn.Module):
     def __call__(self, x: jax.Array) -> jax.Array:
         cfg, dt = self.cfg, self.dtype
         dims = [cfg.base_dim * u for u in (1, *cfg.dim_mult)]
-        x = CausalConv3d(dims[0], dtype=dt, name="conv_in")(x)
+        x = CausalConv3d(dims[0], dtype=dt, conv_impl=cfg.conv_impl, name="conv_in")(x)
         k = 0
         for i, out_dim in enumerate(dims[1:]):
             for _ in range(cfg.num_res_blocks):
-                x = ResidualBlock(out_dim, dt, name=f"down_{k}")(x)
+                x = ResidualBlock(out_dim, dt, cfg.conv_impl, name=f"down_{k}")(x)
                 k += 1
             if i != len(cfg.dim_mult) - 1:
                 mode = "downsample3d" if cfg.temporal_downsample[i] else "downsample2d"
-                x = Resample(mode, dt, name=f"down_{k}")(x)
+                x = Resample(mode, dt, cfg.conv_impl, name=f"down_{k}")(x)
                 k += 1
-        x = _mid(x, dt, "mid")
+        x = _mid(x, dt, "mid", cfg.conv_impl)
         x = nn.silu(ChannelRMSNorm(dt, name="norm_out")(x))
-        return CausalConv3d(2 * cfg.z_dim, dtype=dt, name="conv_out")(x)
+        return CausalConv3d(2 * cfg.z_dim, dtype=dt, conv_impl=cfg.conv_impl, name="conv_out")(x)
 
 
 class Decoder(nn.Module):
@@ -211,18 +235,18 @@ class Decoder(nn.Module):
         mult = cfg.dim_mult
         dims = [cfg.base_dim * u for u in (mult[-1], *mult[::-1])]
         up_t = tuple(cfg.temporal_downsample[::-1])
-        x = CausalConv3d(dims[0], dtype=dt, name="conv_in")(z)
-        x = _mid(x, dt, "mid")
+        x = CausalConv3d(dims[0], dtype=dt, conv_impl=cfg.conv_impl, name="conv_in")(z)
+        x = _mid(x, dt, "mid", cfg.conv_impl)
         k = 0
         for i, out_dim in enumerate(dims[1:]):
             for _ in range(cfg.num_res_blocks + 1):
-                x = ResidualBlock(out_dim, dt, name=f"up_{k}")(x)
+                x = ResidualBlock(out_dim, dt, cfg.conv_impl, name=f"up_{k}")(x)
                 k += 1
             if i != len(mult) - 1:
-                x = Resample("upsample3d" if up_t[i] else "upsample2d", dt, name=f"up_{k}")(x)
+                x = Resample("upsample3d" if up_t[i] else "upsample2d", dt, cfg.conv_impl, name=f"up_{k}")(x)
                 k += 1
         x = nn.silu(ChannelRMSNorm(dt, name="norm_out")(x))
-        return CausalConv3d(3, dtype=dt, name="conv_out")(x)
+        return CausalConv3d(3, dtype=dt, conv_impl=cfg.conv_impl, name="conv_out")(x)
 
 
 class WanVAE(nn.Module):
@@ -236,9 +260,11 @@ class WanVAE(nn.Module):
         if len(cfg.latents_mean) != cfg.z_dim or len(cfg.latents_std) != cfg.z_dim:
             raise ValueError(f"VAEConfig latents_mean/latents_std need z_dim={cfg.z_dim} entries, got "
                              f"{len(cfg.latents_mean)}/{len(cfg.latents_std)}")
+        if cfg.conv_impl not in CONV_IMPLS:
+            raise ValueError(f"VAEConfig.conv_impl must be one of {CONV_IMPLS}, got {cfg.conv_impl!r}")
         self.encoder = Encoder(cfg, self.dtype)
-        self.quant_conv = CausalConv3d(2 * cfg.z_dim, (1, 1, 1), dtype=self.dtype)
-        self.post_quant_conv = CausalConv3d(cfg.z_dim, (1, 1, 1), dtype=self.dtype)
+        self.quant_conv = CausalConv3d(2 * cfg.z_dim, (1, 1, 1), dtype=self.dtype, conv_impl=cfg.conv_impl)
+        self.post_quant_conv = CausalConv3d(cfg.z_dim, (1, 1, 1), dtype=self.dtype, conv_impl=cfg.conv_impl)
         self.decoder = Decoder(cfg, self.dtype)
 
     @property
