@@ -1,8 +1,7 @@
 #!/bin/bash
 # One GPU call (carry [".whl_min"], timeout ~540, an H100 for the goal): chunk_policy with the VAE convs
 # as cuDNN convs (default, launched from the host between CUDA graphs) and as GEMMs
-# (--cfg.model.vae.conv-impl gemm, captured in the graphs), alternating on one machine so drift shows,
-# then the same pair with a device trace each (bench_infer --run.profile-dir; by_scope in the JSON).
+# (--cfg.model.vae.conv-impl gemm, captured in the graphs), alternating on one machine so drift shows.
 T0=$(date +%s)
 python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl_min/*.whl
 export PYTHONPATH=/tmp/site PYTHONUNBUFFERED=1
