@@ -15,9 +15,5 @@ print('preflight cudnn grad ok', g.shape, g.dtype)" || exit 1
 timeout ${TRAIN_S:-560} python3 -m experiments.bench_train --run.out $OUT/bench_train.json --run.sweep ${SWEEP:-dots:16 dots:20} \
   --run.steps 3 --run.warmup 1 --run.no-profile-vae --run.trace-dir /tmp/trace_train > $OUT/bench_train.log 2>&1
 tail -60 $OUT/bench_train.log
-# The traces and HLO of each point come back for an op-by-op breakdown (kernels -> HLO op_name).
-for d in /tmp/trace_train/*/; do
-  n=$(basename $d); T=$(find $d -name perfetto_trace.json.gz | tail -1)
-  [ -n "$T" ] && cp "$T" $OUT/${n}_trace.json.gz; cp $d/*.hlo.txt.gz $OUT/ 2>/dev/null
-done
+bash experiments/device/copy_traces.sh /tmp/trace_train
 ls -la $OUT
