@@ -115,7 +115,9 @@ def scope_breakdown(kernels: list[dict], hlo_text: str, calls: int,
     """Device ms per call by (scope, direction, kind). A kernel's op_name comes from its event's ``name``
     arg, else from the HLO instruction its kernel name spells (``loop_convert_fusion_22`` ->
     ``loop_convert_fusion.22``), else from its ``hlo_op``; library kernels inside a CUDA graph (cuBLAS,
-    cuDNN) have none of these and count as "unmapped". Backward = a ``transpose(`` in the name stack."""
+    cuDNN) have none of these and count as "unmapped". Backward = a ``transpose(`` in the name stack.
+    XLA deduplicates identical computations: two scans with the same body (e.g. two passes through the
+    same blocks) run one body, named after one of them, so their split by scope is not meaningful."""
     ops = hlo_op_names(hlo_text)
     rows: dict[tuple[str, str, str], float] = {}
     for e in kernels:
