@@ -537,7 +537,7 @@ def _embodiment_tables(cfg: Config, stats_by_emb: dict) -> tuple[np.ndarray, np.
 
 
 def load_policy(checkpoint_dir: str, *, embodiment: str | None = None, max_batch: int = 8, seed: int = 0,
-                warmup: bool = False, step: int | None = None) -> Policy:
+                warmup: bool = False, step: int | None = None, vae_conv_impl: str | None = None) -> Policy:
     """Restore a policy from a training checkpoint directory (params, config, norm stats, prompts).
 
     Args:
@@ -547,6 +547,8 @@ def load_policy(checkpoint_dir: str, *, embodiment: str | None = None, max_batch
       max_batch, seed: see :class:`Policy`.
       warmup: compile every device batch size now (servers do; tests need not).
       step: checkpoint step (default: the latest).
+      vae_conv_impl: run the VAE's convs as "lax" or "gemm" (``VAEConfig.conv_impl``; the same numbers,
+        another GPU program); default: the checkpoint config's.
     """
     from pathlib import Path
 
@@ -558,6 +560,13 @@ def load_policy(checkpoint_dir: str, *, embodiment: str | None = None, max_batch
         raise FileNotFoundError(f"checkpoint directory {checkpoint_dir} does not exist; pass the train.workdir "
                                 "of a finished stage (python -m experiments.stage3 prints it)")
     cfg, params, extras = load_for_inference(checkpoint_dir, step=step)
+    if vae_conv_impl is not None:
+        from wam_jax.models.vae import CONV_IMPLS
+
+        if vae_conv_impl not in CONV_IMPLS:
+            raise ValueError(f"load_policy(vae_conv_impl={vae_conv_impl!r}): must be one of {CONV_IMPLS}")
+        vae = dataclasses.replace(cfg.model.vae, conv_impl=vae_conv_impl)
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, vae=vae))
     table = extras.get("prompt_table")
     if table is None:
         raise FileNotFoundError(f"{checkpoint_dir} has no prompt table (prompt_table.*); it was not written by "

@@ -72,6 +72,20 @@ def test_load_and_infer(policy):
         policy.infer({**obs, "state_normalized": np.zeros(64, np.float32)})
 
 
+def test_vae_conv_impl_override(policy, tiny_checkpoint):
+    """load_policy(vae_conv_impl=...) swaps only VAEConfig.conv_impl (its numerics: test_vae_wan.py's
+    gemm-vs-lax tests); a bad value names the argument."""
+    import dataclasses
+
+    from wam_jax.policy import load_policy
+
+    gemm = load_policy(str(tiny_checkpoint), max_batch=2, vae_conv_impl="gemm")
+    assert gemm.model_cfg.vae.conv_impl == "gemm" and policy.model_cfg.vae.conv_impl == "lax"
+    assert dataclasses.replace(gemm.model_cfg, vae=policy.model_cfg.vae) == policy.model_cfg
+    with pytest.raises(ValueError, match="vae_conv_impl='im2row'"):
+        load_policy(str(tiny_checkpoint), vae_conv_impl="im2row")
+
+
 def test_transforms_match_data_pipeline_and_sim(policy, tiny_checkpoint):
     """state: policy.state_fn == SIM's g1_spec.state_to_model (and its jnp twin); actions: sample_fn ==
     the model's normalised chunk + the data pipeline's unnormalize_actions."""
