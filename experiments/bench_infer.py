@@ -487,6 +487,10 @@ def _print(res: dict) -> None:
         print(f"busiest lane: span {gaps['span_ms_per_call']:.2f} ms/call, idle between kernels "
               f"{gaps['idle_ms_per_call']:.2f} ms/call over {gaps['calls_found']} calls; gaps/call "
               f"{gaps['gap_histogram_per_call']}")
+    if (prof or {}).get("by_scope"):
+        from wam_jax.trace_summary import format_scope_breakdown
+
+        print("\n".join(format_scope_breakdown(prof["by_scope"], 16)))
     for r in (prof or {}).get("host", [])[:8]:
         print(f"| host {r['ms_per_call']:8.3f} ms/call {r['count_per_call']:6.1f}x  {r['name'][:90]}")
     if "goal" in res:

@@ -79,6 +79,10 @@ def _print_point(r: dict) -> None:
               f"{th['events_per_call']:.0f} kernels/step; idle {prof.get('gaps', {}).get('idle_ms_per_call')}")
         for op in th["top_ops"][:20]:
             print(f"| {op['ms_per_call']:9.2f} ms {op['count_per_call']:6.0f}x  {op['name'][:110]}")
+    if prof.get("by_scope"):
+        from wam_jax.trace_summary import format_scope_breakdown
+
+        print("\n".join(format_scope_breakdown(prof["by_scope"], 16)))
 
 
 def main(argv=None) -> dict:

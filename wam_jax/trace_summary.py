@@ -181,6 +181,16 @@ def host_summary(events: list[dict], calls: int, top: int = 15) -> list[dict]:
     return [{"name": k, "ms_per_call": sum(v) / 1e3 / calls, "count_per_call": len(v) / calls} for k, v in rows]
 
 
+def format_scope_breakdown(out: dict, top: int = 30) -> list[str]:
+    """Printable lines of a :func:`scope_breakdown` result."""
+    lines = [f"busy {out['busy_ms_per_call']:.2f} ms per call; by kind: "
+             + ", ".join(f"{k} {v:.2f}" for k, v in sorted(out["by_kind_ms_per_call"].items(), key=lambda kv: -kv[1])),
+             f"{'ms/call':>9} {'share':>6}  scope / direction / kind"]
+    lines += [f"{r['ms_per_call']:9.3f} {r['share']:6.1%}  {r['scope']} / {r['direction']} / {r['kind']}"
+              for r in out["rows"][:top]]
+    return lines
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description="Device time of a Perfetto trace by model scope, direction "
                                  "and kernel kind (the busiest device lane).")
@@ -211,11 +221,7 @@ def main(argv: list[str] | None = None) -> dict:
     kernels = [e for e in events if (e.get("pid"), e.get("tid")) == busiest
                and e.get("args", {}).get("hlo_module", "").startswith(a.module)]
     out = scope_breakdown(kernels, hlo, a.calls)
-    print(f"busy {out['busy_ms_per_call']:.1f} ms per call; by kind: "
-          + ", ".join(f"{k} {v:.1f}" for k, v in sorted(out["by_kind_ms_per_call"].items(), key=lambda kv: -kv[1])))
-    print(f"{'ms/call':>9} {'share':>6}  scope / direction / kind")
-    for r in out["rows"][:a.top]:
-        print(f"{r['ms_per_call']:9.2f} {r['share']:6.1%}  {r['scope']} / {r['direction']} / {r['kind']}")
+    print("\n".join(format_scope_breakdown(out, a.top)))
     return out
 
 
