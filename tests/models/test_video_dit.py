@@ -72,7 +72,7 @@ def test_hook_does_not_compute_later_blocks(setup):
 
 
 def test_remat_same_values_and_grads(setup):
-    """remat "full" / "dots" change what is saved for the backward pass, never the numbers."""
+    """remat "full" / "dots" / "dots_inputs" change what is saved for the backward pass, never the numbers."""
     cfg, _, _, _, _, _ = setup
     cfg = dataclasses.replace(cfg, num_blocks=2, hook_block=0)
     k1, k2 = jax.random.split(jax.random.PRNGKey(5))
@@ -85,8 +85,21 @@ def test_remat_same_values_and_grads(setup):
         mod = VideoDiT(cfg, remat=remat)
         return jax.jit(jax.value_and_grad(lambda p: jnp.mean(mod.apply(p, *args) ** 2)))(params)
 
+    def saved(remat):  # the residuals the backward keeps (print_saved_residuals: one line each)
+        import contextlib
+        import io
+
+        from jax.ad_checkpoint import print_saved_residuals
+
+        buf, mod = io.StringIO(), VideoDiT(cfg, remat=remat)
+        with contextlib.redirect_stdout(buf):
+            print_saved_residuals(lambda p: jnp.mean(mod.apply(p, *args) ** 2), params)
+        return len(buf.getvalue().splitlines())
+
+    # "dots_inputs" keeps the three modulated norms of the (scanned) block on top of what "dots" keeps
+    assert saved("dots_inputs") == saved("dots") + 3 and saved("full") < saved("dots")
     l1, g1 = vg("none")
-    for remat in ("full", "dots"):
+    for remat in ("full", "dots", "dots_inputs"):
         l2, g2 = vg(remat)
         np.testing.assert_allclose(l1, l2, rtol=1e-6)
         for a, b in zip(jax.tree_util.tree_leaves(g1), jax.tree_util.tree_leaves(g2), strict=True):

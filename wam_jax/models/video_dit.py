@@ -17,7 +17,7 @@ Numerics: params fp32; the residual stream, LayerNorm, modulation, timestep MLP,
 run in fp32; the big matmuls and attention run in ``dtype`` (bf16 on GPU).
 
 Blocks are one ``nn.scan`` over stacked params (leading logical axis ``layers``), optionally rematerialised
-("full" | "dots"); ``stop_after_block=k`` scans only over the first k + 1 slices, so later blocks are not
+("full" | "dots" | "dots_inputs", see ``REMAT_POLICIES``); ``stop_after_block=k`` scans only over the first k + 1 slices, so later blocks are not
 computed (nor differentiated). ``cfg.scan_unroll`` unrolls the scan (serving sets it to the blocks run: a
 straight-line program without a per-block device loop; the params keep the stacked layout).
 """
@@ -29,6 +29,7 @@ from typing import Any
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+from jax.ad_checkpoint import checkpoint_name
 
 from wam_jax.configs import VideoDiTConfig
 from wam_jax.nn.attention import attention, resolve_attention_impl
@@ -38,7 +39,11 @@ from wam_jax.nn.norms import RMSNorm, layer_norm
 from wam_jax.nn.rope import apply_rope_rotate_half, cosmos_rope_angles
 
 LN_EPS = 1e-6
-REMAT_POLICIES = ("none", "full", "dots")
+# What a block keeps for its backward: "none" everything, "full" only its input (all recomputed), "dots" the
+# matmul outputs (the fp32 norm / modulation / gate chain is recomputed), "dots_inputs" the matmul outputs
+# and the three bf16 modulated-norm matmul inputs (3 x L x D more per block; no norm recompute).
+REMAT_POLICIES = ("none", "full", "dots", "dots_inputs")
+MATMUL_INPUT = "video_block_matmul_input"  # checkpoint_name of the modulated norms saved by "dots_inputs"
 
 
 def _modulate(x: jax.Array, shift: jax.Array, scale: jax.Array, t: int) -> jax.Array:
@@ -181,16 +186,19 @@ class Block(nn.Module):
                 AdaLNModulation(3, d, cfg.adaln_lora_dim, name=name)(t_emb) + adaln_lora
             return jnp.split(m, 3, axis=-1)  # shift, scale, gate
 
+        def normed(shift, scale):  # the modulated norm, cast for the matmuls ("dots_inputs" saves it)
+            return checkpoint_name(_modulate(x, shift, scale, t).astype(dt), MATMUL_INPUT)
+
         shift, scale, gate = mod("adaln_modulation_self_attn")
-        h = _modulate(x, shift, scale, t).astype(dt)
+        h = normed(shift, scale)
         x = x + _gated(gate, Attention(cfg, dt, self.impl, "embed", name="self_attn")(h, h, angles), t)
 
         shift, scale, gate = mod("adaln_modulation_cross_attn")
-        h = _modulate(x, shift, scale, t).astype(dt)
+        h = normed(shift, scale)
         x = x + _gated(gate, Attention(cfg, dt, self.impl, "cross_embed", name="cross_attn")(h, text, None, text_kv), t)
 
         shift, scale, gate = mod("adaln_modulation_mlp")
-        h = _modulate(x, shift, scale, t).astype(dt)
+        h = normed(shift, scale)
         x = x + _gated(gate, MLP(cfg, dt, name="mlp")(h), t)
         return x, None
 
@@ -218,6 +226,11 @@ class BlockStack(nn.Module):
         elif self.remat == "dots":
             block = nn.remat(Block, prevent_cse=False,
                              policy=jax.checkpoint_policies.dots_with_no_batch_dims_saveable)
+        elif self.remat == "dots_inputs":
+            policy = jax.checkpoint_policies.save_from_both_policies(
+                jax.checkpoint_policies.dots_with_no_batch_dims_saveable,
+                jax.checkpoint_policies.save_only_these_names(MATMUL_INPUT))
+            block = nn.remat(Block, prevent_cse=False, policy=policy)
         scanned = nn.scan(
             block,
             variable_axes={"params": 0},
@@ -254,7 +267,7 @@ class VideoDiT(nn.Module):
     Attributes:
       cfg: the network config (``cosmos2b`` preset = the released 2B).
       dtype: compute dtype of matmuls/attention (params stay fp32).
-      remat: "none" | "full" | "dots" rematerialisation of each block.
+      remat: "none" | "full" | "dots" | "dots_inputs" rematerialisation of each block (REMAT_POLICIES).
     """
 
     cfg: VideoDiTConfig

@@ -56,7 +56,7 @@ class MotionWAM(nn.Module):
     """The composed model. Params top-level keys: ``video``, ``vae``, ``text``, ``motion``."""
 
     cfg: ModelConfig
-    remat: str = "none"  # Video-DiT block remat ("none" | "full" | "dots"); training passes train.remat
+    remat: str = "none"  # Video-DiT block remat (video_dit.REMAT_POLICIES); training passes train.remat
 
     def setup(self):
         c = self.cfg
