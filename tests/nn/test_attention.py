@@ -22,9 +22,9 @@ def test_padded_even_matches_plain_attention(lq, lk):
 
     plain = lambda q, k, v: attention(q, k, v, "xla")  # noqa: E731
     padded = lambda q, k, v: attention_padded_even(q, k, v, "xla")  # noqa: E731
-    np.testing.assert_allclose(padded(q, k, v), plain(q, k, v), rtol=1e-5, atol=1e-5)
-    g_plain = jax.grad(loss(plain), argnums=(0, 1, 2))(q, k, v)
-    g_padded = jax.grad(loss(padded), argnums=(0, 1, 2))(q, k, v)
+    np.testing.assert_allclose(jax.jit(padded)(q, k, v), jax.jit(plain)(q, k, v), rtol=1e-5, atol=1e-5)
+    g_plain = jax.jit(jax.grad(loss(plain), argnums=(0, 1, 2)))(q, k, v)
+    g_padded = jax.jit(jax.grad(loss(padded), argnums=(0, 1, 2)))(q, k, v)
     for a, b in zip(g_padded, g_plain, strict=True):
         assert a.shape == b.shape
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
