@@ -140,7 +140,8 @@ def vae_encode_flops(m: ModelConfig) -> float:
 def jaxpr_matmul_flops(fn, *args) -> float:
     """FLOPs of every ``dot_general`` and ``conv_general_dilated`` in ``fn``'s jaxpr (2 per multiply-add,
     padded taps included), recursing into nested jaxprs (jit, remat, custom rules; a scan counts its body
-    ``length`` times, a cond its costliest branch). ``args`` may be ``jax.ShapeDtypeStruct``s: nothing
+    ``length`` times, a cond its costliest branch, a while loop its body once: its trip count is not
+    static). ``args`` may be ``jax.ShapeDtypeStruct``s: nothing
     is compiled or run."""
     import jax
 
