@@ -6,6 +6,7 @@ cudnn when running on GPU with a half-precision compute dtype and a supported he
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any
 
 import jax
@@ -32,13 +33,32 @@ def attention(q: jax.Array, k: jax.Array, v: jax.Array, implementation: str = "x
     """Full (unmasked, non-causal) attention. q (B, Lq, H, D), k/v (B, Lk, H, D) -> (B, Lq, H, D).
 
     Scale 1/sqrt(D). Inputs are used in their dtype (cast them to the compute dtype before calling).
-    With "cudnn", odd sequence lengths go through ``attention_padded_even``: jax's cuDNN VJP rule takes
-    every call for a biased one and refuses odd lengths when differentiated (the Motion DiT's 1 + 16
-    tokens), so such calls are padded to even lengths and the padding is masked out.
+    With "cudnn", odd sequence lengths go through ``attention_even_when_differentiated``: jax's cuDNN VJP
+    rule takes every call for a biased one and refuses odd lengths when differentiated (the Motion DiT's
+    1 + 16 tokens).
     """
     if implementation == "cudnn" and (q.shape[1] % 2 or k.shape[1] % 2):
-        return attention_padded_even(q, k, v, implementation)
+        return attention_even_when_differentiated(q, k, v, implementation)
     return jax.nn.dot_product_attention(q, k, v, implementation=implementation)
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(3,))
+def attention_even_when_differentiated(q: jax.Array, k: jax.Array, v: jax.Array, implementation: str) -> jax.Array:
+    """Attention at the given lengths when not differentiated (serving: no pad, no mask); under
+    differentiation the forward and backward run ``attention_padded_even`` (same values, same gradient)."""
+    return jax.nn.dot_product_attention(q, k, v, implementation=implementation)
+
+
+def _even_fwd(q, k, v, implementation):
+    out, pullback = jax.vjp(partial(attention_padded_even, implementation=implementation), q, k, v)
+    return out, pullback  # the pullback is a pytree of the padded call's residuals
+
+
+def _even_bwd(implementation, pullback, cotangent):
+    return pullback(cotangent)
+
+
+attention_even_when_differentiated.defvjp(_even_fwd, _even_bwd)
 
 
 def attention_padded_even(q: jax.Array, k: jax.Array, v: jax.Array, implementation: str) -> jax.Array:
