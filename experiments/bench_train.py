@@ -35,7 +35,8 @@ class BenchArgs:
     count_vae_flops: bool = True  # include the frozen VAE forward in model FLOPs (counted from its jaxpr)
     profile_vae: bool = True
     out: str = "runs/bench_train.json"
-    # "remat:batch" points timed with ONE initialised state (e.g. "full:28 dots:12 none:8"); replaces
+    # "remat:batch[:residual]" points timed with ONE initialised state (e.g. "full:28 dots:12 dots:12:compute";
+    # residual = video.residual_dtype for that point, default the config's); replaces
     # the batches / auto_grow chain. Order them smallest-risk first: an out-of-memory point may take the
     # donated state with it and end the sweep.
     sweep: tuple[str, ...] = ()
@@ -48,17 +49,24 @@ def parse_args(argv):
     return parse_with_extra(BenchArgs, argv, default_preset="cosmos2b", description=__doc__, print_config=False)
 
 
-def parse_sweep(points) -> list[tuple[str, int]]:
-    """("full:28", "dots:12") -> [("full", 28), ("dots", 12)]; raises naming the bad entry."""
+RESIDUAL_DTYPES = ("float32", "compute")
+
+
+def parse_sweep(points) -> list[tuple[str, int, str | None]]:
+    """("full:28", "dots:12:compute") -> [("full", 28, None), ("dots", 12, "compute")] (None = the config's
+    video.residual_dtype); raises naming the bad entry."""
     from wam_jax.models.video_dit import REMAT_POLICIES
 
     out = []
     for p in points:
-        remat, _, b = str(p).partition(":")
-        if remat not in REMAT_POLICIES or not b.isdigit() or int(b) < 1:
-            raise ValueError(f"--run.sweep entry {p!r} must be REMAT:BATCH with REMAT in {REMAT_POLICIES} and "
-                             "BATCH a positive integer, e.g. full:28")
-        out.append((remat, int(b)))
+        parts = str(p).split(":")
+        remat, b = parts[0], parts[1] if len(parts) > 1 else ""
+        residual = parts[2] if len(parts) > 2 else None
+        if (len(parts) not in (2, 3) or remat not in REMAT_POLICIES or not b.isdigit() or int(b) < 1
+                or residual not in (None, *RESIDUAL_DTYPES)):
+            raise ValueError(f"--run.sweep entry {p!r} must be REMAT:BATCH[:RESIDUAL] with REMAT in {REMAT_POLICIES}, "
+                             f"BATCH a positive integer and RESIDUAL in {RESIDUAL_DTYPES}, e.g. full:28 or dots:12:compute")
+        out.append((remat, int(b), residual))
     return out
 
 

@@ -7,6 +7,8 @@ import math
 import subprocess
 import sys
 
+import pytest
+
 
 def _run(repo_root, module: str, *args: str) -> str:
     proc = subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True, timeout=900,
@@ -31,14 +33,23 @@ def test_bench_infer_quick_runs_and_its_layouts_agree(tmp_path, repo_root):
     assert "n/a" in r["goal"] and "goal >= 100 Hz" in stdout  # the goal is never claimed off its card
 
 
+def test_bench_train_sweep_points_parse_and_bad_ones_are_named():
+    from experiments.bench_train import parse_sweep
+
+    assert parse_sweep(["full:28", "dots:12:compute"]) == [("full", 28, None), ("dots", 12, "compute")]
+    for bad in ("dots", "dots:0", "flash:4", "dots:4:bf16", "dots:4:compute:x"):
+        with pytest.raises(ValueError, match=f"entry '{bad}' must be REMAT:BATCH"):
+            parse_sweep([bad])
+
+
 def test_bench_train_sweep_runs_and_counts_flops(tmp_path, repo_root):
     out = tmp_path / "bench_train.json"
-    _run(repo_root, "experiments.bench_train", "--config", "tiny", "--run.out", str(out), "--run.sweep", "dots:2",
-         "--run.steps", "2", "--run.warmup", "1", "--run.no-profile-vae")
+    _run(repo_root, "experiments.bench_train", "--config", "tiny", "--run.out", str(out), "--run.sweep",
+         "dots:2:compute", "--run.steps", "2", "--run.warmup", "1", "--run.no-profile-vae")
     r = json.loads(out.read_text())
     assert not r["errors"], r["errors"]
     (p,) = r["results"]
-    assert (p["remat"], p["per_device_batch"]) == ("dots", 2)
+    assert (p["remat"], p["per_device_batch"], p["residual_dtype"]) == ("dots", 2, "compute")
     assert math.isfinite(p["loss"]) and p["step_time_s"] > 0
     f = p["flops_per_sample"]
     parts = f["vae"] + f["text"] + f["video_loss_pass"] + f["feature_pass"] + f["motion"]

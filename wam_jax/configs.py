@@ -60,6 +60,10 @@ class VideoDiTConfig:
     # blocks unrolled per iteration of the block scan: 1 = one rolled loop (training: small program);
     # >= the blocks run = straight-line program (inference: no per-block loop overhead). Same numbers.
     scan_unroll: int = 1
+    # dtype of the residual stream between and inside the blocks: "float32", or "compute" = the compute
+    # dtype (bf16 on GPU; as the official bf16 network, whose norms and modulation still run in fp32).
+    # "compute" halves the stream's memory traffic (the carry, the scan's saved inputs, the fp32 adds).
+    residual_dtype: Literal["float32", "compute"] = "float32"
 
 
 @dataclass(frozen=True)

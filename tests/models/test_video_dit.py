@@ -163,6 +163,29 @@ def test_bf16_compute_close_to_fp32(setup):
     assert rel < 3e-2, rel
 
 
+def test_compute_dtype_residual_stream(setup):
+    """residual_dtype="compute": the block scan carries the stream in bf16 (half the traffic), and the
+    output stays within bf16 noise of the fp32-stream bf16 run; with fp32 compute it changes nothing."""
+    cfg, _, _, params, fwd, args = setup
+    outs = {}
+    for rd in ("float32", "compute"):
+        m = VideoDiT(dataclasses.replace(cfg, residual_dtype=rd), jnp.bfloat16)
+        f = lambda p, *a, m=m: m.apply(p, *a)  # noqa: E731
+        scans = [e for e in jax.make_jaxpr(f)(params, *args).jaxpr.eqns if e.primitive.name == "scan"]
+        carry = scans[0].outvars[0].aval
+        assert carry.shape[-1] == cfg.model_channels
+        assert carry.dtype == (jnp.bfloat16 if rd == "compute" else jnp.float32)
+        outs[rd] = jax.jit(f)(params, *args)
+        assert outs[rd].dtype == jnp.float32
+    v32 = fwd(params, *args)
+    rel = float(jnp.linalg.norm(outs["compute"] - v32) / jnp.linalg.norm(v32))
+    assert 0 < float(jnp.abs(outs["compute"] - outs["float32"]).max()) and rel < 3e-2, rel
+    m = VideoDiT(dataclasses.replace(cfg, residual_dtype="compute"))
+    np.testing.assert_array_equal(jax.jit(lambda p, *a: m.apply(p, *a))(params, *args), v32)
+    with pytest.raises(ValueError, match="residual_dtype"):
+        VideoDiT(dataclasses.replace(cfg, residual_dtype="bf16")).apply(params, *args)
+
+
 def test_input_validation(setup):
     cfg, model, _, params, _, (lat, cm, ts, txt) = setup
     with pytest.raises(ValueError, match="timesteps"):

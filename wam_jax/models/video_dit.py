@@ -13,8 +13,9 @@ channel (18 channels, patchified 1x2x2 channel-major into 72-vectors); the outpu
 channel-minor. Time semantics: ``timesteps`` is the network time sigma in [0, 1] (what diffusers 0.42.1
 passes; the official net receives 1000 * sigma and multiplies by ``timestep_scale`` = 0.001).
 
-Numerics: params fp32; the residual stream, LayerNorm, modulation, timestep MLP, RoPE and the final layer
-run in fp32; the big matmuls and attention run in ``dtype`` (bf16 on GPU).
+Numerics: params fp32; the residual stream (unless ``cfg.residual_dtype="compute"``: then it is stored in
+``dtype``, each residual add computed in fp32 and rounded), LayerNorm, modulation, timestep MLP, RoPE and
+the final layer run in fp32; the big matmuls and attention run in ``dtype`` (bf16 on GPU).
 
 Blocks are one ``nn.scan`` over stacked params (leading logical axis ``layers``), optionally rematerialised
 ("full" | "dots" | "dots_inputs", see ``REMAT_POLICIES``); ``stop_after_block=k`` scans only over the first k + 1 slices, so later blocks are not
@@ -189,17 +190,20 @@ class Block(nn.Module):
         def normed(shift, scale):  # the modulated norm, cast for the matmuls ("dots_inputs" saves it)
             return checkpoint_name(_modulate(x, shift, scale, t).astype(dt), MATMUL_INPUT)
 
+        def residual_add(x, y, gate):  # in fp32, stored in the stream's dtype
+            return (x + _gated(gate, y, t)).astype(x.dtype)
+
         shift, scale, gate = mod("adaln_modulation_self_attn")
         h = normed(shift, scale)
-        x = x + _gated(gate, Attention(cfg, dt, self.impl, "embed", name="self_attn")(h, h, angles), t)
+        x = residual_add(x, Attention(cfg, dt, self.impl, "embed", name="self_attn")(h, h, angles), gate)
 
         shift, scale, gate = mod("adaln_modulation_cross_attn")
         h = normed(shift, scale)
-        x = x + _gated(gate, Attention(cfg, dt, self.impl, "cross_embed", name="cross_attn")(h, text, None, text_kv), t)
+        x = residual_add(x, Attention(cfg, dt, self.impl, "cross_embed", name="cross_attn")(h, text, None, text_kv), gate)
 
         shift, scale, gate = mod("adaln_modulation_mlp")
         h = normed(shift, scale)
-        x = x + _gated(gate, MLP(cfg, dt, name="mlp")(h), t)
+        x = residual_add(x, MLP(cfg, dt, name="mlp")(h), gate)
         return x, None
 
 
@@ -313,6 +317,8 @@ class VideoDiT(nn.Module):
             raise ValueError(f"VideoDiT remat must be one of {REMAT_POLICIES}, got {self.remat!r}")
         if cfg.scan_unroll < 1:
             raise ValueError(f"video.scan_unroll must be >= 1 (1 = rolled block loop), got {cfg.scan_unroll}")
+        if cfg.residual_dtype not in ("float32", "compute"):
+            raise ValueError(f"video.residual_dtype must be 'float32' or 'compute', got {cfg.residual_dtype!r}")
         b, t, h, w, c = latents.shape
         p, pt = cfg.patch_spatial, cfg.patch_temporal
         d, nh = cfg.model_channels, cfg.num_heads
@@ -328,7 +334,8 @@ class VideoDiT(nn.Module):
         cin = x.shape[-1]
         x = x.reshape(b, tp, pt, hp, p, wp, p, cin).transpose(0, 1, 3, 5, 7, 2, 4, 6)
         x = x.reshape(b, tp * hp * wp, cin * pt * p * p)
-        x = Dense(d, axes=("patch", "embed"), dtype=dt, name="x_embedder")(x).astype(jnp.float32)
+        residual_dt = jnp.float32 if cfg.residual_dtype == "float32" else dt
+        x = Dense(d, axes=("patch", "embed"), dtype=dt, name="x_embedder")(x).astype(residual_dt)
 
         # 2. RoPE table (fp32) for the (T, H/p, W/p) grid.
         ratios = (cfg.rope_t_extrapolation, cfg.rope_h_extrapolation, cfg.rope_w_extrapolation)
@@ -361,6 +368,7 @@ class VideoDiT(nn.Module):
             raise ValueError(f"text_kv covers {text_kv[0].shape[0]} blocks, the pass runs {n_run}")
         x = stack(x, t_emb, adaln_lora, text, angles, None if mods is None else mods[:n_run],
                   None if text_kv is None else tuple(a[:n_run] for a in text_kv))
+        x = x.astype(jnp.float32)
         if stop_after_block is not None and not self.is_initializing():
             return x
 

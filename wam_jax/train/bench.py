@@ -50,11 +50,13 @@ def bench_step(cfg: configs.Config, stage: int, per_device_batch: int, *, device
                        steps=steps, warmup=warmup, vae_flops=vae_flops, raise_errors=True)[0][0]
 
 
-def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple[str, int]], *, devices=None, data: int = 1,
+def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices=None, data: int = 1,
                 steps: int = 5, warmup: int = 2, vae_flops: float | None = None,
                 raise_errors: bool = False, on_result=None,
                 trace_dir: str | None = None) -> tuple[list[dict[str, Any]], list[str]]:
-    """Time the step at each ``(remat, per_device_batch)`` point with ONE initialised state.
+    """Time the step at each ``(remat, per_device_batch)`` or ``(remat, per_device_batch, residual_dtype)``
+    point (``residual_dtype``: the point's ``video.residual_dtype``, None = the config's) with ONE
+    initialised state.
 
     The state (params, optimizer state, EMA) does not depend on the remat policy or the batch, so it is
     initialised once (at full size the init is minutes of device time) and carried from point to point:
@@ -72,8 +74,12 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple[str, int]], 
     mesh = sharding.make_mesh(mesh_cfg, devices)
     state, init_s = None, float("nan")
     results, errors = [], []
-    for remat, b in points:
-        pcfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, remat=remat))
+    for point in points:
+        remat, b, residual = (*point, None)[:3]
+        video = cfg.model.video if residual is None else dataclasses.replace(cfg.model.video, residual_dtype=residual)
+        pcfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, remat=remat),
+                                   model=dataclasses.replace(cfg.model, video=video))
+        name = f"{remat}_{b}" + ("" if residual is None else f"_{residual}")
         try:
             tr = Trainer(pcfg, stage, mesh, _table_spec(pcfg))
             if state is None:
@@ -83,7 +89,7 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple[str, int]], 
                 print(f"[bench] stage {stage} on {mesh.size} device(s): state initialised in {init_s:.0f}s",
                       flush=True)
             r, state = _time_point(tr, pcfg, stage, b, mesh, state, devices, steps, warmup, vae_flops,
-                                   None if trace_dir is None else os.path.join(trace_dir, f"{remat}_{b}"))
+                                   None if trace_dir is None else os.path.join(trace_dir, name))
             r["init_s"] = init_s
             results.append(r)
             if on_result is not None:
@@ -91,7 +97,7 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple[str, int]], 
         except Exception as e:  # noqa: BLE001 - OOM at a batch size is a result, not a crash
             if raise_errors:
                 raise
-            errors.append(f"remat {remat} batch {b}: {type(e).__name__}: {str(e)[:300]}")
+            errors.append(f"point {name}: {type(e).__name__}: {str(e)[:300]}")
             print("FAILED", errors[-1], flush=True)
             if state is not None and any(getattr(x, "is_deleted", lambda: False)()
                                          for x in jax.tree.leaves(state)):
@@ -148,6 +154,7 @@ def _time_point(tr, cfg: configs.Config, stage: int, per_device_batch: int, mesh
     result = {
         "stage": stage, "devices": n, "device_kind": kind, "mesh": dict(mesh.shape),
         "per_device_batch": per_device_batch, "global_batch": gb, "remat": cfg.train.remat,
+        "residual_dtype": cfg.model.video.residual_dtype,
         "compute_dtype": cfg.model.compute_dtype, "attention": cfg.model.video.attention,
         "compile_s": compile_s, "step_times_s": times, **thr,
         "flops_per_sample": flops.as_dict(), "vae_flops_counted": vae_flops is not None,
@@ -168,7 +175,7 @@ def _time_point(tr, cfg: configs.Config, stage: int, per_device_batch: int, mesh
             held["i"] += 1
             return out
 
-        result["profile"] = profile_calls((one_step, ()), f"step_{cfg.train.remat}_{per_device_batch}", trace_dir,
+        result["profile"] = profile_calls((one_step, ()), f"step_{os.path.basename(trace_dir)}", trace_dir,
                                           jax.block_until_ready, calls=2, hlo_text=compiled.as_text())
         state = held["state"]
     return result, state
