@@ -21,7 +21,9 @@ in the compute dtype (no checkpoint, no host copy of 2B weights). Measured, each
     modulation) computed once (:func:`wam_jax.models.wam.serving_time_conditioning`);
   * ``chunk_policy`` / ``motion_4steps_time_cond``: + one fused q/k/v kernel per self-attention
     (:func:`wam_jax.models.wam.fuse_qkv`) and the prompt's cross-attention K/V cached per block
-    (:func:`wam_jax.models.wam.serving_text_kv`): what ``Policy.create`` compiles;
+    (:func:`wam_jax.models.wam.serving_text_kv`), and (``chunk_policy`` only, unless
+    ``--run.no-serving-kernels``) ``Policy.create``'s kernel choices (:func:`wam_jax.models.wam.serving_kernels_config`:
+    on GPU the VAE convs as GEMMs and the motion attention as XLA ops): what ``Policy.create`` compiles;
   * ``--run.profile-dir DIR``: a device trace of the fastest chunk variant, its busiest ops in the JSON;
   * the PyTorch reference in the same process: diffusers ``AutoencoderKLWan`` (one frame) +
     ``CosmosTransformer3DModel`` built with hook_block + 1 blocks (output = block-k activations) + a
@@ -69,6 +71,9 @@ class BenchArgs:
     quick: bool = False  # only the serving variants: vae_encode, *_unrolled, motion_4steps*, chunk_policy
     profile_dir: str = ""  # write a device trace of the fastest chunk variant here (+ top kernels in the JSON)
     policy_chunk_only: bool = False  # only chunk_policy (Policy.create's layout); for flag sweeps
+    # chunk_policy with Policy.create's kernel choices (wam.serving_kernels_config: on GPU, GEMM VAE convs
+    # and XLA motion attention); --run.no-serving-kernels keeps the config's (cuDNN convs and attention)
+    serving_kernels: bool = True
     xla_flag_sets: tuple[str, ...] = ()  # NAME=FLAGS: chunk_policy in one subprocess per flag set
     flag_set_timeout_s: float = 240.0  # per subprocess of --run.xla-flag-sets
 
@@ -117,6 +122,7 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
         dummy_prompt_rows,
         fuse_qkv,
         random_init,
+        serving_kernels_config,
         serving_text_kv,
         serving_time_conditioning,
         truncate_video_blocks,
@@ -126,6 +132,10 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
     m = cfg.model
     dt = jnp.dtype(m.compute_dtype)
     model = MotionWAM(m)
+
+    def policy_cfg(c_cfg):  # what Policy.create compiles (unrolled blocks, its kernel choices)
+        u_cfg = unrolled_video_config(c_cfg)
+        return serving_kernels_config(u_cfg) if args.serving_kernels else u_cfg
     B = args.batch
     rs = np.random.default_rng(args.seed)
     hw = (m.wam.image_size, m.wam.image_size * m.wam.num_views)
@@ -144,6 +154,7 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
     params = random_init(model, jax.random.PRNGKey(args.seed), batch, rows, dt)
     jax.block_until_ready(params)
     res: dict = partial if partial is not None else {}
+    res["serving_kernels"] = args.serving_kernels
     res["param_init_s"] = time.perf_counter() - t0
     _log(f"random params on device in {res['param_init_s']:.1f} s")
     n_params = sum(x.size for x in jax.tree.leaves(params))
@@ -176,14 +187,14 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
         c_cfg, c_params, ctx = cache_text(m, params, rows)
         s_params = truncate_video_blocks(c_cfg, c_params)
         del params, c_params
-        u_model = MotionWAM(unrolled_video_config(c_cfg))
-        f_chunk_t = jax.jit(lambda p, t, kv, *a: u_model.apply({"params": p}, *a, time_cond=t, text_kv=kv,
+        p_model = MotionWAM(policy_cfg(c_cfg))
+        f_chunk_p = jax.jit(lambda p, t, kv, *a: p_model.apply({"params": p}, *a, time_cond=t, text_kv=kv,
                                                                method=MotionWAM.sample_actions))
         tc = serving_time_conditioning(c_cfg, s_params)
         text_kv = serving_text_kv(c_cfg, s_params, ctx)
         f_params = fuse_qkv(s_params)
         del s_params
-        chunk_f = first_call("chunk_policy", f_chunk_t, f_params, tc, text_kv, frame, state, ctx, eid, key)
+        chunk_f = first_call("chunk_policy", f_chunk_p, f_params, tc, text_kv, frame, state, ctx, eid, key)
         if not np.isfinite(np.asarray(chunk_f, np.float32)).all():
             raise RuntimeError("non-finite actions from the random-param chunk; the benchmark would time garbage")
         return _finish(res, stages, compile_s, args, sync)
@@ -234,7 +245,10 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
         # cached (wam.serving_text_kv): what Policy.create compiles
         f_params = fuse_qkv(s_params)
         text_kv = serving_text_kv(c_cfg, s_params, ctx)
-        chunk_f = first_call("chunk_policy", f_chunk_t, f_params, tc, text_kv, frame, state, ctx, eid, key)
+        p_model = MotionWAM(policy_cfg(c_cfg))
+        f_chunk_p = jax.jit(lambda p, t, kv, *a: p_model.apply({"params": p}, *a, time_cond=t, text_kv=kv,
+                                                               method=MotionWAM.sample_actions))
+        chunk_f = first_call("chunk_policy", f_chunk_p, f_params, tc, text_kv, frame, state, ctx, eid, key)
         res["policy_layout_max_abs_diff"] = max_diff(chunk_f, chunk_u)
         f_motion_t = jax.jit(lambda p, t, *a: u_model.apply(
             {"params": p}, *a, method=lambda mod, f, s, e, k: mod.motion.sample(mod.motion.context(s, f, e), k,

@@ -190,7 +190,8 @@ class Policy:
                action_scale=None, action_offset=None, cache_text: bool = True,
                weights_dtype: str | None = "compute", unroll_blocks: bool | None = None,
                precompute_time_cond: bool = True, fuse_projections: bool = True,
-               text_kv_max_bytes: int = 2 << 30, **kw) -> Policy:
+               text_kv_max_bytes: int = 2 << 30, vae_conv_impl: str | None = None,
+               motion_attention: str | None = None, **kw) -> Policy:
         """From model params in memory (training layout, top-level ``video/vae/text/motion``).
 
         Args:
@@ -211,6 +212,10 @@ class Policy:
             the same numbers. One-pass regime (``wam.future_flow_steps == 1``) only; ignored otherwise.
           fuse_projections: concatenate each self-attention's q/k/v kernels into one (``wam.fuse_qkv``):
             one matmul instead of three, the same numbers.
+          vae_conv_impl, motion_attention: the VAE's conv kernels ("lax" = cuDNN convs, "gemm") and the
+            Motion DiT's attention ("xla", "cudnn", "auto"); None = ``wam.serving_kernels_config``'s
+            choice: on accelerators "gemm" and "xla" (captured in XLA's CUDA graphs; 0.9 ms less per
+            chunk on an H100), on CPU the config's. The same numbers up to float rounding.
           text_kv_max_bytes: with ``cache_text`` in the one-pass regime, also cache every prompt's
             cross-attention K/V in each hooked block (``wam.serving_text_kv``; same numbers, 75.5 MB per
             prompt at cosmos2b) when the whole table fits in this many bytes; 0 turns it off. A larger
@@ -234,6 +239,7 @@ class Policy:
             unroll_blocks = jax.default_backend() != "cpu"
         if unroll_blocks:
             model_cfg = wam.unrolled_video_config(model_cfg)
+        model_cfg = wam.serving_kernels_config(model_cfg, vae_conv_impl, motion_attention)
         if fuse_projections:
             tree = wam.fuse_qkv(tree)
         if weights_dtype == "compute":
@@ -537,7 +543,8 @@ def _embodiment_tables(cfg: Config, stats_by_emb: dict) -> tuple[np.ndarray, np.
 
 
 def load_policy(checkpoint_dir: str, *, embodiment: str | None = None, max_batch: int = 8, seed: int = 0,
-                warmup: bool = False, step: int | None = None, vae_conv_impl: str | None = None) -> Policy:
+                warmup: bool = False, step: int | None = None, vae_conv_impl: str | None = None,
+                motion_attention: str | None = None) -> Policy:
     """Restore a policy from a training checkpoint directory (params, config, norm stats, prompts).
 
     Args:
@@ -547,8 +554,8 @@ def load_policy(checkpoint_dir: str, *, embodiment: str | None = None, max_batch
       max_batch, seed: see :class:`Policy`.
       warmup: compile every device batch size now (servers do; tests need not).
       step: checkpoint step (default: the latest).
-      vae_conv_impl: run the VAE's convs as "lax" or "gemm" (``VAEConfig.conv_impl``; the same numbers,
-        another GPU program); default: the checkpoint config's.
+      vae_conv_impl, motion_attention: kernel choices, see :meth:`Policy.create` (default: "gemm" and
+        "xla" on accelerators, the checkpoint config's on CPU).
     """
     from pathlib import Path
 
@@ -560,13 +567,6 @@ def load_policy(checkpoint_dir: str, *, embodiment: str | None = None, max_batch
         raise FileNotFoundError(f"checkpoint directory {checkpoint_dir} does not exist; pass the train.workdir "
                                 "of a finished stage (python -m experiments.stage3 prints it)")
     cfg, params, extras = load_for_inference(checkpoint_dir, step=step)
-    if vae_conv_impl is not None:
-        from wam_jax.models.vae import CONV_IMPLS
-
-        if vae_conv_impl not in CONV_IMPLS:
-            raise ValueError(f"load_policy(vae_conv_impl={vae_conv_impl!r}): must be one of {CONV_IMPLS}")
-        vae = dataclasses.replace(cfg.model.vae, conv_impl=vae_conv_impl)
-        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, vae=vae))
     table = extras.get("prompt_table")
     if table is None:
         raise FileNotFoundError(f"{checkpoint_dir} has no prompt table (prompt_table.*); it was not written by "
@@ -600,7 +600,7 @@ def load_policy(checkpoint_dir: str, *, embodiment: str | None = None, max_batch
     policy = Policy.create(
         cfg, params, table.prompts, np.asarray(table.table), action_scale=scale, action_offset=offset,
         embodiment_id=spec.slot, state_fn=state_fn, state_fn_jax=state_fn_jax, raw_state_dim=raw_dim,
-        max_batch=max_batch, seed=seed,
+        max_batch=max_batch, seed=seed, vae_conv_impl=vae_conv_impl, motion_attention=motion_attention,
         metadata={"checkpoint": str(Path(checkpoint_dir).absolute()), "step": extras.get("step"),
                   "embodiment": name, "raw_action_dim": spec.raw_action_dim},
     )

@@ -72,18 +72,30 @@ def test_load_and_infer(policy):
         policy.infer({**obs, "state_normalized": np.zeros(64, np.float32)})
 
 
-def test_vae_conv_impl_override(policy, tiny_checkpoint):
-    """load_policy(vae_conv_impl=...) swaps only VAEConfig.conv_impl (its numerics: test_vae_wan.py's
-    gemm-vs-lax tests); a bad value names the argument."""
+def test_serving_kernel_overrides(policy, tiny_checkpoint, monkeypatch):
+    """load_policy(vae_conv_impl=, motion_attention=) swaps only those two config fields (the numerics of
+    the gemm convs: test_vae_wan.py's gemm-vs-lax tests); the defaults are the config's on CPU and
+    gemm / xla on an accelerator; a bad value names the argument."""
     import dataclasses
 
+    import jax
+
+    from wam_jax.models import wam
     from wam_jax.policy import load_policy
 
-    gemm = load_policy(str(tiny_checkpoint), max_batch=2, vae_conv_impl="gemm")
+    gemm = load_policy(str(tiny_checkpoint), max_batch=2, vae_conv_impl="gemm", motion_attention="cudnn")
     assert gemm.model_cfg.vae.conv_impl == "gemm" and policy.model_cfg.vae.conv_impl == "lax"
-    assert dataclasses.replace(gemm.model_cfg, vae=policy.model_cfg.vae) == policy.model_cfg
+    assert gemm.model_cfg.motion.attention == "cudnn" and policy.model_cfg.motion.attention == "auto"
+    assert dataclasses.replace(gemm.model_cfg, vae=policy.model_cfg.vae, motion=policy.model_cfg.motion) \
+        == policy.model_cfg
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    on_gpu = wam.serving_kernels_config(policy.model_cfg)
+    assert (on_gpu.vae.conv_impl, on_gpu.motion.attention) == ("gemm", "xla")
+    monkeypatch.undo()
     with pytest.raises(ValueError, match="vae_conv_impl='im2row'"):
         load_policy(str(tiny_checkpoint), vae_conv_impl="im2row")
+    with pytest.raises(ValueError, match="motion_attention='flash'"):
+        wam.serving_kernels_config(policy.model_cfg, motion_attention="flash")
 
 
 def test_transforms_match_data_pipeline_and_sim(policy, tiny_checkpoint):

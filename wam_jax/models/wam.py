@@ -425,6 +425,35 @@ def unrolled_video_config(cfg: ModelConfig) -> ModelConfig:
     return dataclasses.replace(cfg, video=dataclasses.replace(cfg.video, scan_unroll=cfg.video.num_blocks))
 
 
+# Batch-1 serving kernels on an accelerator (H100, session 18, chunk_policy medians on one machine: the
+# config's cuDNN convs + cuDNN motion attention 11.39 / 11.20 ms, GEMM convs 10.70 / 10.73 / 10.78 ms,
+# GEMM convs + XLA motion attention 10.44 / 10.29 ms): cuDNN calls are launched from the host between
+# XLA's CUDA graphs, so each one splits a graph and leaves the GPU waiting; GEMMs and XLA fusions are
+# captured. The numbers are the same up to float rounding.
+SERVING_VAE_CONV_IMPL = "gemm"
+SERVING_MOTION_ATTENTION = "xla"
+
+
+def serving_kernels_config(cfg: ModelConfig, vae_conv_impl: str | None = None,
+                           motion_attention: str | None = None) -> ModelConfig:
+    """``cfg`` with the VAE conv and Motion-DiT attention kernels chosen for serving: the given ones, or
+    (None) :data:`SERVING_VAE_CONV_IMPL` / :data:`SERVING_MOTION_ATTENTION` on accelerators and the
+    config's own on CPU (where the cuDNN question does not arise). Params are unchanged."""
+    import dataclasses
+
+    from wam_jax.models.vae import CONV_IMPLS
+
+    on_cpu = jax.default_backend() == "cpu"
+    conv = vae_conv_impl or (cfg.vae.conv_impl if on_cpu else SERVING_VAE_CONV_IMPL)
+    attn = motion_attention or (cfg.motion.attention if on_cpu else SERVING_MOTION_ATTENTION)
+    if conv not in CONV_IMPLS:
+        raise ValueError(f"vae_conv_impl={conv!r}: must be one of {CONV_IMPLS}")
+    if attn not in ("xla", "cudnn", "auto"):
+        raise ValueError(f"motion_attention={attn!r}: must be 'xla', 'cudnn' or 'auto'")
+    return dataclasses.replace(cfg, vae=dataclasses.replace(cfg.vae, conv_impl=conv),
+                               motion=dataclasses.replace(cfg.motion, attention=attn))
+
+
 def cached_text_config(cfg: ModelConfig) -> ModelConfig:
     """The config of a model that takes pre-projected text contexts (B, N, crossattn_dim) as prompt rows.
 

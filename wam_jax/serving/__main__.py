@@ -27,7 +27,10 @@ class ServeArgs:
     embodiment: str = ""  # embodiment spec to serve (default: the checkpoint config's data.embodiment)
     seed: int = 0
     warmup: bool = True  # compile all batch sizes before accepting connections
-    vae_conv_impl: str = ""  # "lax" or "gemm" (VAEConfig.conv_impl); default: the checkpoint config's
+    # kernel choices (Policy.create): "lax" or "gemm" VAE convs, "xla" / "cudnn" / "auto" Motion-DiT
+    # attention; default: "gemm" and "xla" on accelerators, the checkpoint config's on CPU
+    vae_conv_impl: str = ""
+    motion_attention: str = ""
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -37,7 +40,8 @@ def main(argv: list[str] | None = None) -> None:
     from wam_jax.serving.server import PolicyServer
 
     policy = load_policy(args.checkpoint, embodiment=args.embodiment or None, max_batch=args.max_batch,
-                         seed=args.seed, vae_conv_impl=args.vae_conv_impl or None)
+                         seed=args.seed, vae_conv_impl=args.vae_conv_impl or None,
+                         motion_attention=args.motion_attention or None)
     if args.warmup:
         times = policy.warmup()
         print("compiled batch sizes: " + ", ".join(f"{b}: {t:.1f}s" for b, t in times.items()), flush=True)
