@@ -1,6 +1,7 @@
 #!/bin/bash
 # One GPU call (carry [".whl_min"], timeout 590): the full-size stage-2 step at each SWEEP point
-# (REMAT:BATCH, default "dots:16 dots:20") on one initialised state, with a trace of two steps per point
+# (REMAT:BATCH[:RESIDUAL], default "dots:16 dots:16:compute": the fp32 and the bf16 video residual
+# stream) on one initialised state, with a trace of two steps per point
 # (busiest ops, idle gaps and the scope breakdown in the JSON; traces and HLO copied to $OUT).
 set -x
 python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl_min/*.whl
@@ -13,7 +14,7 @@ from wam_jax.nn.attention import attention
 q = jnp.ones((2, 17, 4, 64), jnp.bfloat16)
 g = jax.grad(lambda q: attention(q, q, q, 'cudnn').astype(jnp.float32).sum())(q)
 print('preflight cudnn grad ok', g.shape, g.dtype)" || exit 1
-timeout ${TRAIN_S:-560} python3 -m experiments.bench_train --run.out $OUT/bench_train.json --run.sweep ${SWEEP:-dots:16 dots:20} \
+timeout ${TRAIN_S:-560} python3 -m experiments.bench_train --run.out $OUT/bench_train.json --run.sweep ${SWEEP:-dots:16 dots:16:compute} \
   --run.steps 3 --run.warmup 1 --run.no-profile-vae --run.trace-dir /tmp/trace_train > $OUT/bench_train.log 2>&1
 tail -60 $OUT/bench_train.log
 # each point's Perfetto trace and HLO come back for `python -m wam_jax.trace_summary` here

@@ -1,4 +1,5 @@
-"""Fast in-process checks of the optimizer, the rule table, FLOP counting and config plumbing."""
+"""Fast in-process checks of the optimizer, the rule table, FLOP counting, config plumbing and the
+full-size (cosmos2b) train step traced on abstract inputs."""
 
 from __future__ import annotations
 
@@ -245,3 +246,27 @@ def test_init_from_checkpoint_skips_random_init_and_seeds_ema_with_loaded_params
     np.testing.assert_array_equal(np.asarray(new.ema["video"]["kernel"]), np.asarray(st.params["video"]["kernel"]))
     with pytest.raises(FileNotFoundError, match="init-from"):
         dst.init_from(str(tmp_path / "missing"), jax.random.PRNGKey(1))
+
+
+@pytest.mark.parametrize("stage,residual", [(1, "float32"), (2, "float32"), (2, "compute")])
+def test_full_size_train_step_traces(stage, residual):
+    """The cosmos2b train step (abstract state and batch, nothing allocated) traces end to end: the next
+    state has the input state's shapes and dtypes (the step donates it), the metrics are scalars."""
+    import dataclasses
+
+    from wam_jax.train.loop import Trainer, example_batch, select_batch
+    from wam_jax.train.plan import table_spec
+
+    cfg = configs.cosmos2b()
+    video = dataclasses.replace(cfg.model.video, residual_dtype=residual)
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, video=video),
+                              mesh=dataclasses.replace(cfg.mesh, data=1, fsdp=-1, tensor=1))
+    mesh = sharding.make_mesh(cfg.mesh, jax.devices()[:1])
+    tr = Trainer(cfg, stage, mesh, table_spec(cfg, 1))
+    state = jax.eval_shape(tr.init, jax.random.PRNGKey(0))
+    batch = {k: jax.ShapeDtypeStruct(v.shape, v.dtype)
+             for k, v in select_batch(example_batch(cfg, 2, stage), stage).items()}
+    new_state, m = jax.eval_shape(tr.jitted(batch), state, batch, jax.random.PRNGKey(1), table_spec(cfg, 1))
+    same = jax.tree.map(lambda a, b: (a.shape, a.dtype) == (b.shape, b.dtype), state, new_state)
+    assert all(jax.tree.leaves(same))
+    assert m["loss"].shape == () and m["loss"].dtype == jnp.float32
