@@ -73,7 +73,7 @@ def parse_sweep(points) -> list[tuple[str, int, str | None]]:
 def _fmt_row(r: dict) -> str:
     mfu = r.get("mfu", float("nan"))
     return (f"| {r['device_kind']} | {r['stage']} | {r['per_device_batch']} | {r['remat']} | "
-            f"{r['step_time_s'] * 1e3:.1f} | {r['samples_per_s']:.2f} | {r['tokens_per_s']:.0f} | "
+            f"{r['step_time_s'] * 1e3:.1f} | {r.get('step_time_sync_s', float('nan')) * 1e3:.1f} | {r['samples_per_s']:.2f} | {r['tokens_per_s']:.0f} | "
             f"{r['achieved_tflops_per_device']:.1f} | {mfu * 100:.1f}% | "
             f"{max(r['device_peak_gib']):.1f} / {r['device_capacity_gib']:.1f} | {r['compile_s']:.0f} |")
 
@@ -153,9 +153,11 @@ def main(argv=None) -> dict:
             prof["share_of_step"] = prof["vae_encode_s"] / best["step_time_s"]
         except Exception as e:  # noqa: BLE001
             prof = {"error": f"{type(e).__name__}: {str(e)[:200]}"}
-    print("\n| card | stage | batch/dev | remat | step ms | samples/s | tokens/s | TFLOP/s/dev | MFU | "
+    # step ms: steps dispatched back to back (as the training loop runs them); sync ms: each step waited
+    # for before the next is dispatched (what bench_train reported up to session 17)
+    print("\n| card | stage | batch/dev | remat | step ms | sync ms | samples/s | tokens/s | TFLOP/s/dev | MFU | "
           "peak GiB / cap | compile s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         print(_fmt_row(r))
     if prof:

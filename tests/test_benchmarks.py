@@ -50,7 +50,7 @@ def test_bench_train_sweep_runs_and_counts_flops(tmp_path, repo_root):
     assert not r["errors"], r["errors"]
     (p,) = r["results"]
     assert (p["remat"], p["per_device_batch"], p["residual_dtype"]) == ("dots", 2, "compute")
-    assert math.isfinite(p["loss"]) and p["step_time_s"] > 0
+    assert math.isfinite(p["loss"]) and p["step_time_s"] > 0 and p["step_time_sync_s"] > 0
     f = p["flops_per_sample"]
     parts = f["vae"] + f["text"] + f["video_loss_pass"] + f["feature_pass"] + f["motion"]
     assert f["total"] == parts > 0

@@ -103,8 +103,10 @@ fresh = jax.tree_util.tree_flatten_with_path(tr1.init(jax.random.PRNGKey(0)).par
 fresh = {{jax.tree_util.keystr(k): np.asarray(v) for k, v in fresh}}
 assert any(not np.array_equal(fresh[k], p1[k]) for k in p1 if k.startswith("['video']"))  # stage 1 trained
 
-# --- 4. NaN guard: a NaN in batch 2 stops at step 2, nothing after the step-2 checkpoint is written
-c3 = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, workdir=tmp + "/nan"))
+# --- 4. NaN guard: a NaN in batch 2 stops at step 2, nothing after the step-2 checkpoint is written.
+# log_every 4: steps 0 and 2 are not boundaries, so their finite flags are read only after the next step
+# is dispatched (the loop runs one step ahead); step 3 (checkpoint 4) must not be saved.
+c3 = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, workdir=tmp + "/nan", log_every=4))
 try:
     loop.run_stage(c3, 2, data_factory=H.factory(local_batch=8, nan_at=2))
     raise SystemExit("NaN guard did not stop the run")

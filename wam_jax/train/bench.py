@@ -63,6 +63,10 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
     each step donates it and returns the next one. A point that fails (e.g. out of memory) is an entry
     in the returned error list and the sweep goes on (``raise_errors`` re-raises instead).
     ``device_peak_gib`` is the process-wide peak so far; ``compiled_*_gib`` is the point's own.
+    ``step_time_s`` (and the throughput / MFU from it): ``steps`` steps dispatched back to back, as the
+    training loop runs them; ``step_time_sync_s``: the median step when each is waited for before the
+    next is dispatched (up to session 17 the reported step time), so ``sync_overhead_s`` is the host
+    time per step that the device sat idle.
     ``trace_dir``: also trace two steps of each point (``wam_jax.trace_summary``) into
     ``trace_dir/REMAT_BATCH`` and add the summary (busiest ops, idle gaps) as ``result["profile"]``.
     """
@@ -143,7 +147,14 @@ def _time_point(tr, cfg: configs.Config, stage: int, per_device_batch: int, mesh
     loss = float(m["loss"])
     if not np.isfinite(loss):
         raise FloatingPointError(f"bench step produced a non-finite loss {loss}")
-    step_s = float(np.median(times))
+    # Pipelined, as the training loop runs: the next step is dispatched before the last one ends, so the
+    # host's per-step work overlaps the device (the step time the throughput and MFU are computed from).
+    ts = time.perf_counter()
+    for i in range(steps):
+        state, m = compiled(state, batch, jax.random.fold_in(rng, warmup + steps + i), table)
+    jax.block_until_ready((state, m))
+    step_s = (time.perf_counter() - ts) / steps
+    sync_s = float(np.median(times))
     flops = metrics.train_flops_per_sample(cfg, stage, vae_flops=vae_flops)
     kind = devices[0].device_kind
     peak = metrics.peak_flops(kind, cfg.model.compute_dtype)
@@ -156,7 +167,8 @@ def _time_point(tr, cfg: configs.Config, stage: int, per_device_batch: int, mesh
         "per_device_batch": per_device_batch, "global_batch": gb, "remat": cfg.train.remat,
         "residual_dtype": cfg.model.video.residual_dtype,
         "compute_dtype": cfg.model.compute_dtype, "attention": cfg.model.video.attention,
-        "compile_s": compile_s, "step_times_s": times, **thr,
+        "compile_s": compile_s, "step_times_s": times, "step_time_sync_s": sync_s,
+        "sync_overhead_s": sync_s - step_s, **thr,
         "flops_per_sample": flops.as_dict(), "vae_flops_counted": vae_flops is not None,
         "xla_flops_per_device_step": float((cost or {}).get("flops", float("nan"))),
         "peak_flops_per_device": peak, "loss": loss,
@@ -168,7 +180,7 @@ def _time_point(tr, cfg: configs.Config, stage: int, per_device_batch: int, mesh
     if trace_dir is not None:
         from wam_jax.trace_summary import profile_calls
 
-        held = {"state": state, "i": warmup + steps}
+        held = {"state": state, "i": warmup + 2 * steps}
 
         def one_step():  # the step donates its state: thread it through the traced calls
             held["state"], out = compiled(held["state"], batch, jax.random.fold_in(rng, held["i"]), table)

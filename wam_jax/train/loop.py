@@ -9,8 +9,10 @@ One loop for every stage and scale (1 CPU to 16 hosts x 8 GPUs):
   4. resume from the latest complete checkpoint in ``train.workdir`` if there is one (params, optimizer,
      step, RNG and the data-iterator state, so the data order continues exactly); otherwise
      ``train.init_from`` (a previous stage's checkpoint dir) supplies the params; otherwise fresh init;
-  5. steps with a progress bar; metrics (loss, grad norm, lr, samples/s, tokens/s, MFU) to stdout,
-     TensorBoard and JSONL every ``train.log_every`` steps; async checkpoint every ``train.ckpt_every``;
+  5. steps with a progress bar, dispatched one ahead of the host (the host's per-step work overlaps the
+     device; log, checkpoint and last steps are waited for); metrics (loss, grad norm, lr, samples/s,
+     tokens/s, MFU) to stdout, TensorBoard and JSONL every ``train.log_every`` steps; async checkpoint
+     every ``train.ckpt_every``;
   6. a non-finite loss/gradient stops the run with the step and batch index (:class:`NonFiniteError`);
      the step left the state unchanged and nothing after the last good checkpoint is written.
 """
@@ -303,6 +305,42 @@ def run_stage(cfg: configs.Config, stage: int, *, data_factory: Callable | None 
 
     bar = progress(total=end - start, desc=f"stage {stage}", initial=0) if jax.process_index() == 0 else None
     t_last, n_since = time.perf_counter(), 0
+    kill_at = _debug_kill_step()
+
+    def boundary(s: int) -> bool:  # a step whose outputs are used on the host right away
+        return ((s + 1) % tc.log_every == 0 or (s + 1) % tc.ckpt_every == 0 or s + 1 == end
+                or kill_at == s + 1)
+
+    def finish(s: int, m: dict, host: dict) -> None:
+        """Everything after step ``s`` that needs its results: the finite check (waits for the step),
+        the kill hook, metrics, the checkpoint."""
+        nonlocal t_last, n_since
+        finite = bool(m["finite"])  # one scalar sync per step: the guard must see every step
+        if not finite:
+            raise NonFiniteError(s, s, {k: float(v) for k, v in m.items()})
+        if kill_at == s + 1:
+            os.kill(os.getpid(), 9)  # test hook: behave exactly like an external kill -9
+        if (s + 1) % tc.log_every == 0 or s + 1 == end:
+            vals = {k: float(v) for k, v in m.items()}
+            dt = (time.perf_counter() - t_last) / max(n_since, 1)
+            gb = host["frames"].shape[0] * jax.process_count()
+            vals.update({k: v for k, v in metrics_lib.throughput(dt, gb, flops, n_dev, peak, tokens).items()
+                         if k in ("step_time_s", "samples_per_s", "tokens_per_s", "mfu") and math.isfinite(v)})
+            if writer is not None:
+                writer.write(s + 1, vals)
+            t_last, n_since = time.perf_counter(), 0
+        if (s + 1) % tc.ckpt_every == 0 or s + 1 == end:
+            ck.save(s + 1, state, data_state=data_iter.get_state(), meta=meta)
+        if bar is not None:
+            bar.update(1)
+
+    # Steps run one ahead of the host: step s is dispatched before step s - 1's finite flag is read, so
+    # the host's per-step work (the next batch, argument handling, XLA's per-run command-buffer setup:
+    # ~50 ms of an idle GPU per stage-2 step on an H200 when each step waited for the last) overlaps the
+    # device. A boundary step (log, checkpoint, last, kill hook) is finished at once, so a checkpoint is
+    # saved from its own state and data position, and a non-finite step is still reported before any
+    # later step is saved (the step's guard kept the state unchanged meanwhile).
+    pending: tuple | None = None
     try:
         for s in range(start, end):
             raw = next(data_iter)
@@ -312,24 +350,13 @@ def run_stage(cfg: configs.Config, stage: int, *, data_factory: Callable | None 
             rng = jax.random.fold_in(state.rng, s)
             state, m = trainer.jitted(gbatch)(state, gbatch, rng, table_arr)
             n_since += 1
-            finite = bool(m["finite"])  # one scalar sync per step: the guard must see every step
-            if not finite:
-                raise NonFiniteError(s, s, {k: float(v) for k, v in m.items()})
-            if _debug_kill_step() == s + 1:
-                os.kill(os.getpid(), 9)  # test hook: behave exactly like an external kill -9
-            if (s + 1) % tc.log_every == 0 or s + 1 == end:
-                vals = {k: float(v) for k, v in m.items()}
-                dt = (time.perf_counter() - t_last) / max(n_since, 1)
-                gb = host["frames"].shape[0] * jax.process_count()
-                vals.update({k: v for k, v in metrics_lib.throughput(dt, gb, flops, n_dev, peak, tokens).items()
-                             if k in ("step_time_s", "samples_per_s", "tokens_per_s", "mfu") and math.isfinite(v)})
-                if writer is not None:
-                    writer.write(s + 1, vals)
-                t_last, n_since = time.perf_counter(), 0
-            if (s + 1) % tc.ckpt_every == 0 or s + 1 == end:
-                ck.save(s + 1, state, data_state=data_iter.get_state(), meta=meta)
-            if bar is not None:
-                bar.update(1)
+            if pending is not None:
+                finish(*pending)
+                pending = None
+            if boundary(s):
+                finish(s, m, host)
+            else:
+                pending = (s, m, host)
     finally:
         if bar is not None:
             bar.close()
