@@ -2,9 +2,11 @@
 
 :func:`bench_step` materialises the state (random init) on the given devices, compiles the stage's step
 for a per-device batch, runs ``warmup`` + ``steps`` steps on a fixed random batch (data loading is not
-part of the measurement: ``make bench-data`` measures the pipeline), and reports the median step time,
-samples/s, tokens/s, MFU against the card's peak, the compiler's memory analysis and the device's peak
-memory. Timings call ``block_until_ready`` on the outputs of every step.
+part of the measurement: ``make bench-data`` measures the pipeline), each waited for
+(``block_until_ready``; their median is ``step_time_sync_s``), then ``steps`` more dispatched back to
+back as the training loop runs them (``step_time_s``). It reports those, samples/s, tokens/s, MFU
+against the card's peak (from ``step_time_s``), the compiler's memory analysis and the device's peak
+memory.
 """
 
 from __future__ import annotations
