@@ -72,8 +72,11 @@ def parse_sweep(points) -> list[tuple[str, int, str | None]]:
 
 def _fmt_row(r: dict) -> str:
     mfu = r.get("mfu", float("nan"))
-    return (f"| {r['device_kind']} | {r['stage']} | {r['per_device_batch']} | {r['remat']} | "
-            f"{r['step_time_s'] * 1e3:.1f} | {r.get('step_time_sync_s', float('nan')) * 1e3:.1f} | {r['samples_per_s']:.2f} | {r['tokens_per_s']:.0f} | "
+    residual = r.get("residual_dtype", "float32")
+    remat = r["remat"] + ("" if residual == "float32" else f" + {residual} residual")
+    sync_ms = r.get("step_time_sync_s", float("nan")) * 1e3
+    return (f"| {r['device_kind']} | {r['stage']} | {r['per_device_batch']} | {remat} | "
+            f"{r['step_time_s'] * 1e3:.1f} | {sync_ms:.1f} | {r['samples_per_s']:.2f} | {r['tokens_per_s']:.0f} | "
             f"{r['achieved_tflops_per_device']:.1f} | {mfu * 100:.1f}% | "
             f"{max(r['device_peak_gib']):.1f} / {r['device_capacity_gib']:.1f} | {r['compile_s']:.0f} |")
 
