@@ -70,7 +70,7 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
     next is dispatched (up to session 17 the reported step time), so ``sync_overhead_s`` is the host
     time per step that the device sat idle.
     ``trace_dir``: also trace two steps of each point (``wam_jax.trace_summary``) into
-    ``trace_dir/REMAT_BATCH`` and add the summary (busiest ops, idle gaps) as ``result["profile"]``.
+    ``trace_dir/REMAT_BATCH[_RESIDUAL]`` and add the summary (busiest ops, idle gaps) as ``result["profile"]``.
     """
     from wam_jax.train.loop import Trainer
 
@@ -150,7 +150,8 @@ def _time_point(tr, cfg: configs.Config, stage: int, per_device_batch: int, mesh
     if not np.isfinite(loss):
         raise FloatingPointError(f"bench step produced a non-finite loss {loss}")
     # Pipelined, as the training loop runs: the next step is dispatched before the last one ends, so the
-    # host's per-step work overlaps the device (the step time the throughput and MFU are computed from).
+    # host's per-step work overlaps the device (the step time the throughput and MFU are computed from;
+    # the first step's dispatch is not overlapped, so few steps read slightly slow).
     ts = time.perf_counter()
     for i in range(steps):
         state, m = compiled(state, batch, jax.random.fold_in(rng, warmup + steps + i), table)
