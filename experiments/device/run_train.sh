@@ -15,7 +15,7 @@ q = jnp.ones((2, 17, 4, 64), jnp.bfloat16)
 g = jax.grad(lambda q: attention(q, q, q, 'cudnn').astype(jnp.float32).sum())(q)
 print('preflight cudnn grad ok', g.shape, g.dtype)" || exit 1
 timeout ${TRAIN_S:-560} python3 -m experiments.bench_train --run.out $OUT/bench_train.json --run.sweep ${SWEEP:-dots:16 dots:16:compute} \
-  --run.steps 3 --run.warmup 1 --run.no-profile-vae --run.trace-dir /tmp/trace_train > $OUT/bench_train.log 2>&1
+  --run.steps 5 --run.warmup 1 --run.no-profile-vae --run.trace-dir /tmp/trace_train > $OUT/bench_train.log 2>&1
 tail -60 $OUT/bench_train.log
 # each point's Perfetto trace and HLO come back for `python -m wam_jax.trace_summary` here
 for d in /tmp/trace_train/*/; do
