@@ -133,9 +133,13 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
     dt = jnp.dtype(m.compute_dtype)
     model = MotionWAM(m)
 
-    def policy_cfg(c_cfg):  # what Policy.create compiles (unrolled blocks, its kernel choices)
+    def policy_chunk_fn(c_cfg):
+        """The chunk program Policy.create compiles: unrolled blocks, its kernel choices, precomputed
+        time conditioning and text K/V (params in the fused-q/k/v layout)."""
         u_cfg = unrolled_video_config(c_cfg)
-        return serving_kernels_config(u_cfg) if args.serving_kernels else u_cfg
+        p_model = MotionWAM(serving_kernels_config(u_cfg) if args.serving_kernels else u_cfg)
+        return jax.jit(lambda p, t, kv, *a: p_model.apply({"params": p}, *a, time_cond=t, text_kv=kv,
+                                                          method=MotionWAM.sample_actions))
     B = args.batch
     rs = np.random.default_rng(args.seed)
     hw = (m.wam.image_size, m.wam.image_size * m.wam.num_views)
@@ -187,9 +191,7 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
         c_cfg, c_params, ctx = cache_text(m, params, rows)
         s_params = truncate_video_blocks(c_cfg, c_params)
         del params, c_params
-        p_model = MotionWAM(policy_cfg(c_cfg))
-        f_chunk_p = jax.jit(lambda p, t, kv, *a: p_model.apply({"params": p}, *a, time_cond=t, text_kv=kv,
-                                                               method=MotionWAM.sample_actions))
+        f_chunk_p = policy_chunk_fn(c_cfg)
         tc = serving_time_conditioning(c_cfg, s_params)
         text_kv = serving_text_kv(c_cfg, s_params, ctx)
         f_params = fuse_qkv(s_params)
@@ -245,9 +247,7 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
         # cached (wam.serving_text_kv): what Policy.create compiles
         f_params = fuse_qkv(s_params)
         text_kv = serving_text_kv(c_cfg, s_params, ctx)
-        p_model = MotionWAM(policy_cfg(c_cfg))
-        f_chunk_p = jax.jit(lambda p, t, kv, *a: p_model.apply({"params": p}, *a, time_cond=t, text_kv=kv,
-                                                               method=MotionWAM.sample_actions))
+        f_chunk_p = policy_chunk_fn(c_cfg)
         chunk_f = first_call("chunk_policy", f_chunk_p, f_params, tc, text_kv, frame, state, ctx, eid, key)
         res["policy_layout_max_abs_diff"] = max_diff(chunk_f, chunk_u)
         f_motion_t = jax.jit(lambda p, t, *a: u_model.apply(

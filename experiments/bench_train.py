@@ -49,13 +49,10 @@ def parse_args(argv):
     return parse_with_extra(BenchArgs, argv, default_preset="cosmos2b", description=__doc__, print_config=False)
 
 
-RESIDUAL_DTYPES = ("float32", "compute")
-
-
 def parse_sweep(points) -> list[tuple[str, int, str | None]]:
     """("full:28", "dots:12:compute") -> [("full", 28, None), ("dots", 12, "compute")] (None = the config's
     video.residual_dtype); raises naming the bad entry."""
-    from wam_jax.models.video_dit import REMAT_POLICIES
+    from wam_jax.models.video_dit import REMAT_POLICIES, RESIDUAL_DTYPES
 
     out = []
     for p in points:

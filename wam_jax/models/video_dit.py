@@ -44,6 +44,7 @@ LN_EPS = 1e-6
 # matmul outputs (the fp32 norm / modulation / gate chain is recomputed), "dots_inputs" the matmul outputs
 # and the three bf16 modulated-norm matmul inputs (3 x L x D more per block; no norm recompute).
 REMAT_POLICIES = ("none", "full", "dots", "dots_inputs")
+RESIDUAL_DTYPES = ("float32", "compute")  # VideoDiTConfig.residual_dtype: fp32, or the compute dtype
 MATMUL_INPUT = "video_block_matmul_input"  # checkpoint_name of the modulated norms saved by "dots_inputs"
 
 
@@ -317,8 +318,8 @@ class VideoDiT(nn.Module):
             raise ValueError(f"VideoDiT remat must be one of {REMAT_POLICIES}, got {self.remat!r}")
         if cfg.scan_unroll < 1:
             raise ValueError(f"video.scan_unroll must be >= 1 (1 = rolled block loop), got {cfg.scan_unroll}")
-        if cfg.residual_dtype not in ("float32", "compute"):
-            raise ValueError(f"video.residual_dtype must be 'float32' or 'compute', got {cfg.residual_dtype!r}")
+        if cfg.residual_dtype not in RESIDUAL_DTYPES:
+            raise ValueError(f"video.residual_dtype must be one of {RESIDUAL_DTYPES}, got {cfg.residual_dtype!r}")
         b, t, h, w, c = latents.shape
         p, pt = cfg.patch_spatial, cfg.patch_temporal
         d, nh = cfg.model_channels, cfg.num_heads

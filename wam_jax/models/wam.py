@@ -442,14 +442,15 @@ def serving_kernels_config(cfg: ModelConfig, vae_conv_impl: str | None = None,
     import dataclasses
 
     from wam_jax.models.vae import CONV_IMPLS
+    from wam_jax.nn.attention import ATTENTION_KINDS
 
     on_cpu = jax.default_backend() == "cpu"
     conv = vae_conv_impl or (cfg.vae.conv_impl if on_cpu else SERVING_VAE_CONV_IMPL)
     attn = motion_attention or (cfg.motion.attention if on_cpu else SERVING_MOTION_ATTENTION)
     if conv not in CONV_IMPLS:
         raise ValueError(f"vae_conv_impl={conv!r}: must be one of {CONV_IMPLS}")
-    if attn not in ("xla", "cudnn", "auto"):
-        raise ValueError(f"motion_attention={attn!r}: must be 'xla', 'cudnn' or 'auto'")
+    if attn not in ATTENTION_KINDS:
+        raise ValueError(f"motion_attention={attn!r}: must be one of {ATTENTION_KINDS}")
     return dataclasses.replace(cfg, vae=dataclasses.replace(cfg.vae, conv_impl=conv),
                                motion=dataclasses.replace(cfg.motion, attention=attn))
 

@@ -12,10 +12,12 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+ATTENTION_KINDS = ("auto", "xla", "cudnn")  # the config values resolve_attention_impl accepts
+
 
 def resolve_attention_impl(kind: str, dtype: Any, head_dim: int) -> str:
     """Map a config value ("auto" | "xla" | "cudnn") to a concrete jax implementation name."""
-    if kind not in ("auto", "xla", "cudnn"):
+    if kind not in ATTENTION_KINDS:
         raise ValueError(f"attention implementation must be 'auto', 'xla' or 'cudnn', got {kind!r}")
     half = jnp.dtype(dtype) in (jnp.dtype(jnp.bfloat16), jnp.dtype(jnp.float16))
     if kind == "cudnn":

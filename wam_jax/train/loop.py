@@ -307,9 +307,14 @@ def run_stage(cfg: configs.Config, stage: int, *, data_factory: Callable | None 
     t_last, n_since = time.perf_counter(), 0
     kill_at = _debug_kill_step()
 
+    def logs(s: int) -> bool:
+        return (s + 1) % tc.log_every == 0 or s + 1 == end
+
+    def saves(s: int) -> bool:
+        return (s + 1) % tc.ckpt_every == 0 or s + 1 == end
+
     def boundary(s: int) -> bool:  # a step whose outputs are used on the host right away
-        return ((s + 1) % tc.log_every == 0 or (s + 1) % tc.ckpt_every == 0 or s + 1 == end
-                or kill_at == s + 1)
+        return logs(s) or saves(s) or kill_at == s + 1
 
     def finish(s: int, m: dict, host: dict) -> None:
         """Everything after step ``s`` that needs its results: the finite check (waits for the step),
@@ -320,7 +325,7 @@ def run_stage(cfg: configs.Config, stage: int, *, data_factory: Callable | None 
             raise NonFiniteError(s, s, {k: float(v) for k, v in m.items()})
         if kill_at == s + 1:
             os.kill(os.getpid(), 9)  # test hook: behave exactly like an external kill -9
-        if (s + 1) % tc.log_every == 0 or s + 1 == end:
+        if logs(s):
             vals = {k: float(v) for k, v in m.items()}
             dt = (time.perf_counter() - t_last) / max(n_since, 1)
             gb = host["frames"].shape[0] * jax.process_count()
@@ -329,7 +334,7 @@ def run_stage(cfg: configs.Config, stage: int, *, data_factory: Callable | None 
             if writer is not None:
                 writer.write(s + 1, vals)
             t_last, n_since = time.perf_counter(), 0
-        if (s + 1) % tc.ckpt_every == 0 or s + 1 == end:
+        if saves(s):
             ck.save(s + 1, state, data_state=data_iter.get_state(), meta=meta)
         if bar is not None:
             bar.update(1)
