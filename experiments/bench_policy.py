@@ -44,6 +44,10 @@ class BenchArgs:
     n_steps: int = 32  # closed-loop control steps (50 Hz)
     exec_steps: int = 8  # control steps executed per policy query
     micro_batch: int = 0  # envs per policy call inside the rollout (0 = all envs)
+    # Policy.host_transfer modes timed for Policy.infer, alternating in rounds (the first is the policy's
+    # mode for every other measurement)
+    host_transfers: tuple[str, ...] = ("device", "pinned_host")
+    rounds: int = 2
     out: str = "runs/bench_policy.json"
 
 
@@ -105,22 +109,35 @@ def run_policy_bench(cfg, out: str | None = None, args: BenchArgs = BenchArgs())
     policy = random_policy(cfg, max_batch=args.max_batch)
     res: dict = {"config": cfg.name, "device": str(jax.devices()[0].device_kind), "backend": jax.default_backend(),
                  "date": time.strftime("%Y-%m-%d"), "init_s": time.perf_counter() - t}
+    if not args.host_transfers:
+        raise ValueError("--run.host-transfers needs at least one Policy.host_transfer mode")
     t = time.perf_counter()
-    res["compile_s"] = {str(k): v for k, v in policy.warmup([1, args.max_batch]).items()}
+    res["compile_s"] = {}
+    for mode in reversed(args.host_transfers):  # ends on the first mode: the one every later call uses
+        policy.host_transfer = mode
+        sizes = [1, args.max_batch] if mode == args.host_transfers[0] else [1]
+        res["compile_s"].update({f"{mode}/{k}": v for k, v in policy.warmup(sizes).items()})
     res["warmup_total_s"] = time.perf_counter() - t
 
-    # in-process, one observation
-    lat, parts = [], {"h2d_ms": [], "compute_ms": [], "d2h_ms": []}
+    # in-process, one observation, per host-transfer mode in alternating rounds (drift shows)
     obs = [_obs(policy, rng) for _ in range(args.iters + args.warmup)]
-    for i, o in enumerate(obs):
-        t = time.perf_counter()
-        r = policy.infer(o)
-        dt = (time.perf_counter() - t) * 1e3
-        if i >= args.warmup:
-            lat.append(dt)
-            for k in parts:
-                parts[k].append(r["policy_timing"][k])
-    res["infer"] = {**_stats(lat), **{k: float(np.median(v)) for k, v in parts.items()}}
+    by_mode = {m: {"lat": [], "h2d_ms": [], "compute_ms": [], "d2h_ms": []} for m in args.host_transfers}
+    for _ in range(max(1, args.rounds)):
+        for mode in args.host_transfers:
+            policy.host_transfer = mode
+            for i, o in enumerate(obs):
+                t = time.perf_counter()
+                r = policy.infer(o)
+                dt = (time.perf_counter() - t) * 1e3
+                if i >= args.warmup:
+                    by_mode[mode]["lat"].append(dt)
+                    for k in ("h2d_ms", "compute_ms", "d2h_ms"):
+                        by_mode[mode][k].append(r["policy_timing"][k])
+    res["infer_by_host_transfer"] = {
+        m: {**_stats(v["lat"]), **{k: float(np.median(x)) for k, x in v.items() if k != "lat"}}
+        for m, v in by_mode.items()}
+    policy.host_transfer = args.host_transfers[0]
+    res["infer"] = {**res["infer_by_host_transfer"][policy.host_transfer], "host_transfer": policy.host_transfer}
     res["transfer"] = transfer_bench(policy.image_shape, policy.state_dim, policy.horizon, policy.action_dim,
                                      iters=max(args.iters, 20))
 
@@ -187,6 +204,17 @@ def transfer_bench(image_shape: tuple[int, ...], state_dim: int, horizon: int, a
         return body(obs, obs.pop("rng"))
 
     f_packed = jax.jit(packed)
+    # Policy(host_transfer="pinned_host"): the buffer in pinned host memory, the copies inside the program
+    from wam_jax.policy import host_transfer_shardings
+
+    pinned, on_device, _ = host_transfer_shardings("pinned_host")
+
+    def packed_from_host(buf):
+        return packed(jax.device_put(buf, on_device))
+
+    f_pinned_in = jax.jit(packed_from_host)
+    f_pinned = jax.jit(packed_from_host, out_shardings=pinned)
+    f_pinned_out = jax.jit(packed, out_shardings=pinned)
     rs = np.random.default_rng(0)
     host = {"image": rs.integers(0, 256, (1, *image_shape), dtype=np.uint8),
             "state": rs.standard_normal((1, state_dim)).astype(np.float32),
@@ -197,6 +225,10 @@ def transfer_bench(image_shape: tuple[int, ...], state_dim: int, horizon: int, a
         "packed_put/block+asarray": lambda: (f_packed(jax.device_put(layout.pack({**host, "rng": key}))), True),
         "packed_put/asarray": lambda: (f_packed(jax.device_put(layout.pack({**host, "rng": key}))), False),
         "packed_numpy_arg/asarray": lambda: (f_packed(layout.pack({**host, "rng": key})), False),
+        "pinned_in/asarray": lambda: (f_pinned_in(jax.device_put(layout.pack({**host, "rng": key}), pinned)), False),
+        "packed_put/pinned_out+asarray": lambda: (f_pinned_out(jax.device_put(layout.pack({**host, "rng": key}))),
+                                                  False),
+        "pinned_in+out/asarray": lambda: (f_pinned(jax.device_put(layout.pack({**host, "rng": key}), pinned)), False),
     }
     out = {}
     for name, call in variants.items():
@@ -250,7 +282,7 @@ def run_closed_loop_bench(policy, args: BenchArgs) -> dict:
 def _print(res: dict) -> None:
     print(f"\npolicy benchmark: config={res['config']} device={res['device']} ({res['backend']})")
     print(f"{'measurement':<34}{'median ms':>11}{'p99 ms':>10}{'Hz':>10}")
-    rows = [("Policy.infer (1 obs)", res["infer"])]
+    rows = [(f"Policy.infer (1 obs, {m})", r) for m, r in res["infer_by_host_transfer"].items()]
     rows.append((f"Policy.infer_batch ({res['infer_batch']['batch']} obs)", res["infer_batch"]))
     if "websocket" in res:
         rows.append(("WebSocket round trip (loopback)", res["websocket"]))

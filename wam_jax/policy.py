@@ -100,17 +100,43 @@ def request_layout(image_shape: tuple[int, ...], state_dim: int, batch: int) -> 
                             "rng": ((2,), np.uint32)})
 
 
-def _sample_packed(model_cfg, layout: PackedLayout, params: dict, packed: jax.Array) -> jax.Array:
-    """:func:`_sample` on one packed input buffer (see ``wam_jax.serving.packing``)."""
+# Where ``Policy.run_batch`` keeps a call's request buffer and result (``Policy.host_transfer``):
+#   "device": the request is copied to device memory by ``jax.device_put`` before the call and the result
+#     is fetched from device memory after it (two transfers outside the program, each with PJRT's fixed
+#     staging / event cost);
+#   "pinned_host": the request is put in pinned (page-locked) host memory, the program copies it to the
+#     device itself and writes its result back to pinned host memory (both copies inside the program).
+HOST_TRANSFERS = ("device", "pinned_host")
+
+
+def _sample_packed(model_cfg, layout: PackedLayout, to_device, params: dict, packed: jax.Array) -> jax.Array:
+    """:func:`_sample` on one packed input buffer (see ``wam_jax.serving.packing``); ``to_device``: a
+    sharding to move the buffer to first (it arrives in host memory), or None."""
+    if to_device is not None:
+        packed = jax.device_put(packed, to_device)
     obs = layout.unpack(packed)
     rng = obs.pop("rng")
     return _sample(model_cfg, params, obs, rng)
 
 
+def host_transfer_shardings(host_transfer: str, device=None):
+    """``(request sharding, sharding inside the program, result sharding)`` for ``host_transfer``
+    (HOST_TRANSFERS) on ``device`` (default the first); ``(None, None, None)`` for "device"."""
+    if host_transfer not in HOST_TRANSFERS:
+        raise ValueError(f"host_transfer must be one of {HOST_TRANSFERS}, got {host_transfer!r}")
+    if host_transfer == "device":
+        return None, None, None
+    d = device or jax.devices()[0]
+    host = jax.sharding.SingleDeviceSharding(d, memory_kind="pinned_host")
+    return host, jax.sharding.SingleDeviceSharding(d, memory_kind="device"), host
+
+
 @functools.lru_cache(maxsize=32)
-def _jitted_sample_packed(model_cfg, layout: PackedLayout):
-    """One jitted packed-input sample function per (inference ModelConfig, request layout)."""
-    return jax.jit(functools.partial(_sample_packed, model_cfg, layout))
+def _jitted_sample_packed(model_cfg, layout: PackedLayout, host_transfer: str = "device"):
+    """One jitted packed-input sample function per (inference ModelConfig, request layout, host transfer)."""
+    _, on_device, result = host_transfer_shardings(host_transfer)
+    fn = functools.partial(_sample_packed, model_cfg, layout, on_device)
+    return jax.jit(fn) if result is None else jax.jit(fn, out_shardings=result)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,12 +169,16 @@ class Policy:
       metadata: extra entries for :attr:`metadata` (sent to WebSocket clients on connect).
       model_cfg: the ModelConfig that ``params["model"]`` belongs to (default ``cfg.model``;
         :meth:`create` passes the cached-text config).
+      host_transfer: where a call's request and result live (``HOST_TRANSFERS``; see there): "device"
+        (copied around the program) or "pinned_host" (copied by the program). The same numbers; only the
+        fixed cost per call differs. May be changed between calls (each mode compiles once).
     """
 
     def __init__(self, cfg: Config, params: dict, prompts: Sequence[str], *, embodiment_id: int = 0,
                  state_fn=None, state_fn_jax=None, raw_state_dim: int | None = None, max_batch: int = 8,
-                 seed: int = 0, metadata: dict | None = None, model_cfg=None):
+                 seed: int = 0, metadata: dict | None = None, model_cfg=None, host_transfer: str = "device"):
         from wam_jax.models.wam import MotionWAM
+
 
         missing = {"model", "prompts", "action_scale", "action_offset"} - set(params)
         if missing:
@@ -183,6 +213,17 @@ class Policy:
         self.jit_sample_fn = _jitted_sample(self.model_cfg)
         self._device_lock = threading.Lock()  # one device call at a time, whoever calls (never interleaved)
         self._extra_metadata = dict(metadata or {})
+        self.host_transfer = host_transfer  # validated by the setter
+
+    @property
+    def host_transfer(self) -> str:
+        """Where :meth:`run_batch` keeps the request and result (``HOST_TRANSFERS``)."""
+        return self._host_transfer
+
+    @host_transfer.setter
+    def host_transfer(self, mode: str) -> None:
+        host_transfer_shardings(mode)  # raises for an unknown mode
+        self._host_transfer = mode
 
     # ----------------------------------------------------------------------------- construction
     @classmethod
@@ -235,6 +276,7 @@ class Policy:
             # the one-pass regime never runs Video-DiT blocks after the hook: keep blocks 0..hook_block
             # only (exact; less memory, and no per-call slice of the stacked block params)
             tree = wam.truncate_video_blocks(model_cfg, tree)
+        tree = wam.drop_vae_decoder(tree)  # exact: sampling never decodes
         if unroll_blocks is None:
             unroll_blocks = jax.default_backend() != "cpu"
         if unroll_blocks:
@@ -390,8 +432,8 @@ class Policy:
         ``policy_timing``: ``infer_ms`` the whole call; ``h2d_ms`` packing the request's arrays and key
         into one buffer (``request_layout``) and issuing its copy (asynchronous: it overlaps the
         dispatch); ``compute_ms`` from dispatch until the device result is ready (includes waiting for
-        the input); ``d2h_ms`` the result to host numpy (its copy is
-        started as soon as the result exists).
+        the input); ``d2h_ms`` the result to host numpy (its copy is started as soon as the result
+        exists). With ``host_transfer="pinned_host"`` both copies run inside the program (``compute_ms``).
         """
         n = len(items)
         b = bucket_size(n, self.max_batch)
@@ -404,11 +446,14 @@ class Policy:
             "embodiment_id": np.asarray([r.embodiment_id for r in rows], np.int32),
         }
         layout = request_layout(self.image_shape, self.state_dim, b)
-        fn = _jitted_sample_packed(self.model_cfg, layout)
+        mode = self.host_transfer
+        request, _, _ = host_transfer_shardings(mode)
+        fn = _jitted_sample_packed(self.model_cfg, layout, mode)
         with self._device_lock:
             t0 = time.perf_counter()
-            # ONE host->device copy for the whole request (each array would be a transfer of its own)
-            dev = jax.device_put(layout.pack({**host, "rng": self._next_rng()}))
+            # ONE copy for the whole request (each array would be a transfer of its own): to the device,
+            # or to pinned host memory that the program reads itself
+            dev = jax.device_put(layout.pack({**host, "rng": self._next_rng()}), request)
             t1 = time.perf_counter()
             out = fn(self.params, dev)
             out.copy_to_host_async()

@@ -13,6 +13,7 @@ import pytest
 from conftest import IMAGE_SIZE, REPO
 
 from wam_jax import motion_tokens as mt
+from wam_jax import policy as wam_policy
 from wam_jax.serving.protocol import RequestError
 
 
@@ -164,6 +165,26 @@ def test_infer_is_sample_fn_on_one_packed_transfer(policy):
            "embodiment_id": np.array([prep.embodiment_id], np.int32)}
     ref = np.asarray(policy.jit_sample_fn(policy.params, one, key))[0]
     np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-5)
+
+    # host_transfer="pinned_host": the request in pinned host memory, both copies inside the program;
+    # the same chunk for the same call key, the result handed back in host memory
+    policy.host_transfer = "pinned_host"
+    try:
+        policy._calls -= 1  # replay the call above: the same key [seed, call count]
+        pinned = policy.infer(obs)["actions"]
+    finally:
+        policy.host_transfer = "device"
+    np.testing.assert_array_equal(pinned, got)
+    layout = wam_policy.request_layout(policy.image_shape, policy.state_dim, 1)
+    request, _, _ = wam_policy.host_transfer_shardings("pinned_host")
+    buf = jax.device_put(layout.pack({**one, "rng": key}), request)
+    out = wam_policy._jitted_sample_packed(policy.model_cfg, layout, "pinned_host")(policy.params, buf)
+    assert buf.sharding.memory_kind == out.sharding.memory_kind == "pinned_host"
+    np.testing.assert_array_equal(np.asarray(out)[0], got)
+    with pytest.raises(ValueError, match="host_transfer must be one of"):
+        policy.host_transfer = "pinned"
+    # the serving params carry the VAE encoder only (the policy never decodes)
+    assert set(policy.params["model"]["vae"]) == {"encoder", "quant_conv"}
 
 
 def test_packed_layout_round_trips_bits_and_names_bad_fields():

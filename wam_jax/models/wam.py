@@ -364,6 +364,17 @@ def truncate_video_blocks(cfg: ModelConfig, params: dict) -> dict:
     return {**params, "video": video}
 
 
+VAE_DECODE_ONLY = ("decoder", "post_quant_conv")  # VAE params only ``WanVAE.decode`` reads
+
+
+def drop_vae_decoder(params: dict) -> dict:
+    """Serving params without the VAE's decoder (a policy only encodes its camera frame): at cosmos2b
+    73.3M params (147 MB in bf16) and 108 of the ~470 param arrays that every policy call passes to its
+    program (each costs the call's argument handling on the host)."""
+    params = nn.unbox(params)
+    return {**params, "vae": {k: v for k, v in params["vae"].items() if k not in VAE_DECODE_ONLY}}
+
+
 def fuse_qkv(params: dict) -> dict:
     """Serving layout: every self-attention's q/k/v projections concatenated into one kernel.
 
