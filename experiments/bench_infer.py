@@ -29,7 +29,7 @@ in the compute dtype (no checkpoint, no host copy of 2B weights). Measured, each
     ``CosmosTransformer3DModel`` built with hook_block + 1 blocks (output = block-k activations) + a
     torch DiT-B head of the same shape (K/V cached across the 4 steps), bf16, eager and torch.compile.
 
-  * ``policy`` (``--run.policy``, default on): ``Policy.infer`` (h2d / compute / d2h) and the loopback
+  * ``policy`` (``--run.policy``, default on): ``Policy.infer`` (pack / compute / d2h) and the loopback
     WebSocket round trip, through :func:`experiments.bench_policy.run_policy_bench` in the same process.
   * ``--run.policy-chunk-only``: build, compile and time ``chunk_policy`` alone (no other variant);
   * ``--run.xla-flag-sets NAME=FLAGS[|ARGS] ...``: run ``chunk_policy`` once per flag set, each in its

@@ -48,6 +48,7 @@ class BenchArgs:
     # mode for every other measurement)
     host_transfers: tuple[str, ...] = ("device", "pinned_host")
     rounds: int = 2
+    profile_host: bool = True  # cProfile one more round of Policy.infer (first mode): the host's share
     out: str = "runs/bench_policy.json"
 
 
@@ -121,7 +122,7 @@ def run_policy_bench(cfg, out: str | None = None, args: BenchArgs = BenchArgs())
 
     # in-process, one observation, per host-transfer mode in alternating rounds (drift shows)
     obs = [_obs(policy, rng) for _ in range(args.iters + args.warmup)]
-    by_mode = {m: {"lat": [], "h2d_ms": [], "compute_ms": [], "d2h_ms": []} for m in args.host_transfers}
+    by_mode = {m: {"lat": [], "pack_ms": [], "compute_ms": [], "d2h_ms": []} for m in args.host_transfers}
     for _ in range(max(1, args.rounds)):
         for mode in args.host_transfers:
             policy.host_transfer = mode
@@ -131,13 +132,15 @@ def run_policy_bench(cfg, out: str | None = None, args: BenchArgs = BenchArgs())
                 dt = (time.perf_counter() - t) * 1e3
                 if i >= args.warmup:
                     by_mode[mode]["lat"].append(dt)
-                    for k in ("h2d_ms", "compute_ms", "d2h_ms"):
+                    for k in ("pack_ms", "compute_ms", "d2h_ms"):
                         by_mode[mode][k].append(r["policy_timing"][k])
     res["infer_by_host_transfer"] = {
         m: {**_stats(v["lat"]), **{k: float(np.median(x)) for k, x in v.items() if k != "lat"}}
         for m, v in by_mode.items()}
     policy.host_transfer = args.host_transfers[0]
     res["infer"] = {**res["infer_by_host_transfer"][policy.host_transfer], "host_transfer": policy.host_transfer}
+    if args.profile_host:
+        res["infer_host_profile"] = _host_profile(lambda: [policy.infer(o) for o in obs])
     res["transfer"] = transfer_bench(policy.image_shape, policy.state_dim, policy.horizon, policy.action_dim,
                                      iters=max(args.iters, 20))
 
@@ -177,6 +180,22 @@ def run_policy_bench(cfg, out: str | None = None, args: BenchArgs = BenchArgs())
         with open(out, "w") as f:
             json.dump(res, f, indent=2)
     return res
+
+
+def _host_profile(fn, top: int = 25) -> list[dict]:
+    """cProfile ``fn()``: the ``top`` functions by own time, [{function, calls, tottime_ms, cumtime_ms}]
+    (time spent inside a jitted call's C++ dispatch and waits counts to the Python frame that made it)."""
+    import cProfile
+    import pstats
+
+    prof = cProfile.Profile()
+    prof.enable()
+    fn()
+    prof.disable()
+    st = pstats.Stats(prof)
+    rows = [{"function": f"{path.split('/')[-1]}:{line}({name})", "calls": nc, "tottime_ms": tt * 1e3,
+             "cumtime_ms": ct * 1e3} for (path, line, name), (_, nc, tt, ct, _) in st.stats.items()]
+    return sorted(rows, key=lambda r: -r["tottime_ms"])[:top]
 
 
 def transfer_bench(image_shape: tuple[int, ...], state_dim: int, horizon: int, action_dim: int,
@@ -289,8 +308,11 @@ def _print(res: dict) -> None:
     for name, r in rows:
         print(f"{name:<34}{r['median_ms']:>11.2f}{r['p99_ms']:>10.2f}{r['hz']:>10.1f}")
     i = res["infer"]
-    print(f"infer breakdown (median): h2d {i['h2d_ms']:.3f} ms, compute {i['compute_ms']:.2f} ms, "
+    print(f"infer breakdown (median): pack {i['pack_ms']:.3f} ms, compute {i['compute_ms']:.2f} ms, "
           f"d2h {i['d2h_ms']:.3f} ms; batch {res['infer_batch']['obs_per_s']:.1f} obs/s")
+    for r in res.get("infer_host_profile", [])[:8]:
+        print(f"host profile: {r['tottime_ms']:8.2f} ms own, {r['cumtime_ms']:8.2f} ms cum, {r['calls']:5d} calls  "
+              f"{r['function']}")
     for name, r in res.get("transfer", {}).items():
         print(f"transfer only (trivial program), {name}: median {r['median_ms']:.3f} ms")
     if "websocket" in res:

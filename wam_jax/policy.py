@@ -8,7 +8,7 @@ Two ways to use it::
     out["actions"]        # (H, 66) float32, UN-normalised (64 motion-token values + 2 grippers)
     out["motion_tokens"]  # (H, 2, 32) float32, the token values snapped to the FSQ grid k/16
     out["grippers"]       # (H, 2) float32
-    out["policy_timing"]  # {"infer_ms", "h2d_ms", "compute_ms", "d2h_ms", "batch_size"} (see run_batch)
+    out["policy_timing"]  # {"infer_ms", "pack_ms", "compute_ms", "d2h_ms", "batch_size"} (see run_batch)
 
     # pure JAX (the MJX evaluator uses exactly this; jit- and vmap-able):
     actions = jax.jit(policy.sample_fn)(policy.params, obs_batch, rng)   # (B, H, 66) un-normalised
@@ -92,6 +92,7 @@ def _jitted_sample(model_cfg):
     return jax.jit(functools.partial(_sample, model_cfg))
 
 
+@functools.lru_cache(maxsize=64)  # built once per shape: run_batch asks for it on every call
 def request_layout(image_shape: tuple[int, ...], state_dim: int, batch: int) -> PackedLayout:
     """The byte layout of one device call's inputs (``run_batch``): the ``sample_fn`` observation keys
     for ``batch`` rows plus the raw key (2,) uint32."""
@@ -100,12 +101,13 @@ def request_layout(image_shape: tuple[int, ...], state_dim: int, batch: int) -> 
                             "rng": ((2,), np.uint32)})
 
 
-# Where ``Policy.run_batch`` keeps a call's request buffer and result (``Policy.host_transfer``):
-#   "device": the request is copied to device memory by ``jax.device_put`` before the call and the result
-#     is fetched from device memory after it (two transfers outside the program, each with PJRT's fixed
-#     staging / event cost);
-#   "pinned_host": the request is put in pinned (page-locked) host memory, the program copies it to the
-#     device itself and writes its result back to pinned host memory (both copies inside the program).
+# Where ``Policy.run_batch`` keeps a call's request buffer and result (``Policy.host_transfer``). Either
+# way the packed numpy buffer goes straight into the jitted call, whose C++ dispatch copies it (an explicit
+# ``jax.device_put`` first costs ~0.2 ms more per call: bench_policy's trivial-program ``transfer`` rows):
+#   "device": the call copies the request to device memory; the result is fetched from device memory
+#     afterwards (two PJRT transfers around the program, each with its fixed staging / event cost);
+#   "pinned_host": the call copies the request to pinned (page-locked) host memory, the program copies it
+#     to the device itself and writes its result back to pinned host memory (both copies inside it).
 HOST_TRANSFERS = ("device", "pinned_host")
 
 
@@ -121,7 +123,8 @@ def _sample_packed(model_cfg, layout: PackedLayout, to_device, params: dict, pac
 
 def host_transfer_shardings(host_transfer: str, device=None):
     """``(request sharding, sharding inside the program, result sharding)`` for ``host_transfer``
-    (HOST_TRANSFERS) on ``device`` (default the first); ``(None, None, None)`` for "device"."""
+    (HOST_TRANSFERS) on ``device`` (default the first); ``(None, None, None)`` for "device" (the
+    request and result stay where jit puts them: device memory)."""
     if host_transfer not in HOST_TRANSFERS:
         raise ValueError(f"host_transfer must be one of {HOST_TRANSFERS}, got {host_transfer!r}")
     if host_transfer == "device":
@@ -134,9 +137,11 @@ def host_transfer_shardings(host_transfer: str, device=None):
 @functools.lru_cache(maxsize=32)
 def _jitted_sample_packed(model_cfg, layout: PackedLayout, host_transfer: str = "device"):
     """One jitted packed-input sample function per (inference ModelConfig, request layout, host transfer)."""
-    _, on_device, result = host_transfer_shardings(host_transfer)
+    request, on_device, result = host_transfer_shardings(host_transfer)
     fn = functools.partial(_sample_packed, model_cfg, layout, on_device)
-    return jax.jit(fn) if result is None else jax.jit(fn, out_shardings=result)
+    if request is None:
+        return jax.jit(fn)
+    return jax.jit(fn, in_shardings=(None, request), out_shardings=result)  # None: the params' own
 
 
 @dataclasses.dataclass(frozen=True)
@@ -429,11 +434,11 @@ class Policy:
         """Run prepared observations as ONE device call (padded to a power of two); blocks until the
         results are on the host. Returns one output dict per item (see :meth:`infer`).
 
-        ``policy_timing``: ``infer_ms`` the whole call; ``h2d_ms`` packing the request's arrays and key
-        into one buffer (``request_layout``) and issuing its copy (asynchronous: it overlaps the
-        dispatch); ``compute_ms`` from dispatch until the device result is ready (includes waiting for
-        the input); ``d2h_ms`` the result to host numpy (its copy is started as soon as the result
-        exists). With ``host_transfer="pinned_host"`` both copies run inside the program (``compute_ms``).
+        ``policy_timing``: ``infer_ms`` the whole call; ``pack_ms`` packing the request's arrays and key
+        into one buffer (``request_layout``); ``compute_ms`` the jitted call until its result is ready
+        (the request's copy, the dispatch and the program); ``d2h_ms`` the result to host numpy (its copy
+        is started as soon as the result exists; with ``host_transfer="pinned_host"`` the program wrote
+        it to host memory already).
         """
         n = len(items)
         b = bucket_size(n, self.max_batch)
@@ -446,22 +451,20 @@ class Policy:
             "embodiment_id": np.asarray([r.embodiment_id for r in rows], np.int32),
         }
         layout = request_layout(self.image_shape, self.state_dim, b)
-        mode = self.host_transfer
-        request, _, _ = host_transfer_shardings(mode)
-        fn = _jitted_sample_packed(self.model_cfg, layout, mode)
+        fn = _jitted_sample_packed(self.model_cfg, layout, self.host_transfer)
         with self._device_lock:
             t0 = time.perf_counter()
-            # ONE copy for the whole request (each array would be a transfer of its own): to the device,
-            # or to pinned host memory that the program reads itself
-            dev = jax.device_put(layout.pack({**host, "rng": self._next_rng()}), request)
+            # ONE buffer for the whole request (each array would be a transfer of its own); the call
+            # copies it (to the device, or to pinned host memory that the program reads itself)
+            packed = layout.pack({**host, "rng": self._next_rng()})
             t1 = time.perf_counter()
-            out = fn(self.params, dev)
+            out = fn(self.params, packed)
             out.copy_to_host_async()
             out = jax.block_until_ready(out)
             t2 = time.perf_counter()
             actions = np.asarray(out)[:n]
             t3 = time.perf_counter()
-        timing = {"infer_ms": (t3 - t0) * 1e3, "h2d_ms": (t1 - t0) * 1e3, "compute_ms": (t2 - t1) * 1e3,
+        timing = {"infer_ms": (t3 - t0) * 1e3, "pack_ms": (t1 - t0) * 1e3, "compute_ms": (t2 - t1) * 1e3,
                   "d2h_ms": (t3 - t2) * 1e3, "batch_size": b}
         return [self._outputs(a, timing) for a in actions]
 

@@ -32,7 +32,7 @@ def test_official_openpi_client_gets_actions(served, openpi_python):
     assert res["motion_tokens_shape"] == [16, 2, 32] and res["grippers_shape"] == [16, 2]
     assert res["tokens_on_grid"]
     assert {"infer_ms", "queue_ms", "batch_size", "prev_total_ms"} <= set(res["server_timing_keys"])
-    assert {"infer_ms", "h2d_ms", "compute_ms", "d2h_ms"} <= set(res["policy_timing_keys"])
+    assert {"infer_ms", "pack_ms", "compute_ms", "d2h_ms"} <= set(res["policy_timing_keys"])
     assert res["step_action_shapes"] == [[66]]  # openpi's ActionChunkBroker slices our chunk per step
     assert res["error"] and "unknown_prompt" in res["error"]  # openpi raises RuntimeError on our error reply
     assert res["after_error_shape"] == [16, 66]  # and the connection keeps working
