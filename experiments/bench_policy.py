@@ -114,28 +114,49 @@ def run_policy_bench(cfg, out: str | None = None, args: BenchArgs = BenchArgs())
         raise ValueError("--run.host-transfers needs at least one Policy.host_transfer mode")
     t = time.perf_counter()
     res["compile_s"] = {}
+    # A mode other than the first that fails (e.g. pinned host memory on some runtime) is reported under
+    # its name and dropped; the first mode is the policy's for every other measurement, so it must work.
+    failed: dict[str, str] = {}
+
+    def guarded(mode: str, fn) -> None:
+        if mode in failed:
+            return
+        try:
+            fn()
+        except Exception as e:  # noqa: BLE001 - recorded in the JSON and printed, never hidden
+            if mode == args.host_transfers[0]:
+                raise
+            failed[mode] = f"{type(e).__name__}: {e}"[:600]
+            print(f"[bench_policy] host_transfer {mode!r} failed, dropped: {failed[mode]}", flush=True)
+
     for mode in reversed(args.host_transfers):  # ends on the first mode: the one every later call uses
         policy.host_transfer = mode
         sizes = [1, args.max_batch] if mode == args.host_transfers[0] else [1]
-        res["compile_s"].update({f"{mode}/{k}": v for k, v in policy.warmup(sizes).items()})
+        guarded(mode, lambda m=mode, sz=sizes: res["compile_s"].update(
+            {f"{m}/{k}": v for k, v in policy.warmup(sz).items()}))
     res["warmup_total_s"] = time.perf_counter() - t
 
     # in-process, one observation, per host-transfer mode in alternating rounds (drift shows)
     obs = [_obs(policy, rng) for _ in range(args.iters + args.warmup)]
     by_mode = {m: {"lat": [], "pack_ms": [], "compute_ms": [], "d2h_ms": []} for m in args.host_transfers}
+
+    def measure(mode: str) -> None:
+        policy.host_transfer = mode
+        for i, o in enumerate(obs):
+            t = time.perf_counter()
+            r = policy.infer(o)
+            dt = (time.perf_counter() - t) * 1e3
+            if i >= args.warmup:
+                by_mode[mode]["lat"].append(dt)
+                for k in ("pack_ms", "compute_ms", "d2h_ms"):
+                    by_mode[mode][k].append(r["policy_timing"][k])
+
     for _ in range(max(1, args.rounds)):
         for mode in args.host_transfers:
-            policy.host_transfer = mode
-            for i, o in enumerate(obs):
-                t = time.perf_counter()
-                r = policy.infer(o)
-                dt = (time.perf_counter() - t) * 1e3
-                if i >= args.warmup:
-                    by_mode[mode]["lat"].append(dt)
-                    for k in ("pack_ms", "compute_ms", "d2h_ms"):
-                        by_mode[mode][k].append(r["policy_timing"][k])
+            guarded(mode, lambda m=mode: measure(m))
     res["infer_by_host_transfer"] = {
-        m: {**_stats(v["lat"]), **{k: float(np.median(x)) for k, x in v.items() if k != "lat"}}
+        m: {"error": failed[m]} if m in failed else
+        {**_stats(v["lat"]), **{k: float(np.median(x)) for k, x in v.items() if k != "lat"}}
         for m, v in by_mode.items()}
     policy.host_transfer = args.host_transfers[0]
     res["infer"] = {**res["infer_by_host_transfer"][policy.host_transfer], "host_transfer": policy.host_transfer}
@@ -252,15 +273,19 @@ def transfer_bench(image_shape: tuple[int, ...], state_dim: int, horizon: int, a
     out = {}
     for name, call in variants.items():
         ms = []
-        for i in range(iters + warmup):
-            t = time.perf_counter()
-            y, block = call()
-            if block:
-                y.copy_to_host_async()
-                jax.block_until_ready(y)
-            np.asarray(y)
-            if i >= warmup:
-                ms.append((time.perf_counter() - t) * 1e3)
+        try:
+            for i in range(iters + warmup):
+                t = time.perf_counter()
+                y, block = call()
+                if block:
+                    y.copy_to_host_async()
+                    jax.block_until_ready(y)
+                np.asarray(y)
+                if i >= warmup:
+                    ms.append((time.perf_counter() - t) * 1e3)
+        except Exception as e:  # noqa: BLE001 - a variant this runtime refuses is reported by name
+            out[name] = {"error": f"{type(e).__name__}: {e}"[:600]}
+            continue
         out[name] = _stats(ms)
     return out
 
@@ -301,7 +326,7 @@ def run_closed_loop_bench(policy, args: BenchArgs) -> dict:
 def _print(res: dict) -> None:
     print(f"\npolicy benchmark: config={res['config']} device={res['device']} ({res['backend']})")
     print(f"{'measurement':<34}{'median ms':>11}{'p99 ms':>10}{'Hz':>10}")
-    rows = [(f"Policy.infer (1 obs, {m})", r) for m, r in res["infer_by_host_transfer"].items()]
+    rows = [(f"Policy.infer (1 obs, {m})", r) for m, r in res["infer_by_host_transfer"].items() if "error" not in r]
     rows.append((f"Policy.infer_batch ({res['infer_batch']['batch']} obs)", res["infer_batch"]))
     if "websocket" in res:
         rows.append(("WebSocket round trip (loopback)", res["websocket"]))
@@ -314,7 +339,11 @@ def _print(res: dict) -> None:
         print(f"host profile: {r['tottime_ms']:8.2f} ms own, {r['cumtime_ms']:8.2f} ms cum, {r['calls']:5d} calls  "
               f"{r['function']}")
     for name, r in res.get("transfer", {}).items():
-        print(f"transfer only (trivial program), {name}: median {r['median_ms']:.3f} ms")
+        got = f"median {r['median_ms']:.3f} ms" if "error" not in r else f"FAILED {r['error'][:200]}"
+        print(f"transfer only (trivial program), {name}: {got}")
+    for m, r in res["infer_by_host_transfer"].items():
+        if "error" in r:
+            print(f"Policy.infer with host_transfer {m!r} FAILED: {r['error'][:300]}")
     if "websocket" in res:
         w = res["websocket"]
         print(f"websocket: server infer {w['server_infer_median_ms']:.2f} ms, protocol+socket overhead "

@@ -101,12 +101,13 @@ def request_layout(image_shape: tuple[int, ...], state_dim: int, batch: int) -> 
                             "rng": ((2,), np.uint32)})
 
 
-# Where ``Policy.run_batch`` keeps a call's request buffer and result (``Policy.host_transfer``). Either
-# way the packed numpy buffer goes straight into the jitted call, whose C++ dispatch copies it (an explicit
-# ``jax.device_put`` first costs ~0.2 ms more per call: bench_policy's trivial-program ``transfer`` rows):
+# Where ``Policy.run_batch`` keeps a call's request buffer and result (``Policy.host_transfer``). In
+# "device" mode the packed numpy buffer goes straight into the jitted call, whose C++ dispatch copies it
+# (an explicit ``jax.device_put`` first cost ~0.2 ms more per call on an H200 host: bench_policy's
+# trivial-program ``transfer`` rows):
 #   "device": the call copies the request to device memory; the result is fetched from device memory
 #     afterwards (two PJRT transfers around the program, each with its fixed staging / event cost);
-#   "pinned_host": the call copies the request to pinned (page-locked) host memory, the program copies it
+#   "pinned_host": the request is put in pinned (page-locked) host memory first, the program copies it
 #     to the device itself and writes its result back to pinned host memory (both copies inside it).
 HOST_TRANSFERS = ("device", "pinned_host")
 
@@ -137,11 +138,9 @@ def host_transfer_shardings(host_transfer: str, device=None):
 @functools.lru_cache(maxsize=32)
 def _jitted_sample_packed(model_cfg, layout: PackedLayout, host_transfer: str = "device"):
     """One jitted packed-input sample function per (inference ModelConfig, request layout, host transfer)."""
-    request, on_device, result = host_transfer_shardings(host_transfer)
+    _, on_device, result = host_transfer_shardings(host_transfer)
     fn = functools.partial(_sample_packed, model_cfg, layout, on_device)
-    if request is None:
-        return jax.jit(fn)
-    return jax.jit(fn, in_shardings=(None, request), out_shardings=result)  # None: the params' own
+    return jax.jit(fn) if result is None else jax.jit(fn, out_shardings=result)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -451,12 +450,17 @@ class Policy:
             "embodiment_id": np.asarray([r.embodiment_id for r in rows], np.int32),
         }
         layout = request_layout(self.image_shape, self.state_dim, b)
+        request, _, _ = host_transfer_shardings(self.host_transfer)
         fn = _jitted_sample_packed(self.model_cfg, layout, self.host_transfer)
         with self._device_lock:
             t0 = time.perf_counter()
             # ONE buffer for the whole request (each array would be a transfer of its own); the call
             # copies it (to the device, or to pinned host memory that the program reads itself)
             packed = layout.pack({**host, "rng": self._next_rng()})
+            if request is not None:
+                # explicitly: a numpy argument of a jit with pinned_host in_shardings lands in device
+                # memory on GPU after the first call (jax's fast path; the program then rejects it)
+                packed = jax.device_put(packed, request)
             t1 = time.perf_counter()
             out = fn(self.params, packed)
             out.copy_to_host_async()

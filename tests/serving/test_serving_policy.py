@@ -176,10 +176,10 @@ def test_infer_is_sample_fn_on_one_packed_transfer(policy):
         policy.host_transfer = "device"
     np.testing.assert_array_equal(pinned, got)
     layout = wam_policy.request_layout(policy.image_shape, policy.state_dim, 1)
-    fn = wam_policy._jitted_sample_packed(policy.model_cfg, layout, "pinned_host")
-    out = fn(policy.params, layout.pack({**one, "rng": key}))
-    assert out.sharding.memory_kind == "pinned_host"
-    assert 'mhlo.memory_kind = "pinned_host"' in fn.lower(policy.params, layout.pack({**one, "rng": key})).as_text()
+    request, _, _ = wam_policy.host_transfer_shardings("pinned_host")
+    buf = jax.device_put(layout.pack({**one, "rng": key}), request)  # as run_batch places it
+    out = wam_policy._jitted_sample_packed(policy.model_cfg, layout, "pinned_host")(policy.params, buf)
+    assert buf.sharding.memory_kind == out.sharding.memory_kind == "pinned_host"
     np.testing.assert_array_equal(np.asarray(out)[0], got)
     with pytest.raises(ValueError, match="host_transfer must be one of"):
         policy.host_transfer = "pinned"
