@@ -183,7 +183,6 @@ class Policy:
                  seed: int = 0, metadata: dict | None = None, model_cfg=None, host_transfer: str = "device"):
         from wam_jax.models.wam import MotionWAM
 
-
         missing = {"model", "prompts", "action_scale", "action_offset"} - set(params)
         if missing:
             raise ValueError(f"policy params are missing {sorted(missing)}; build them with Policy.create "
@@ -434,7 +433,8 @@ class Policy:
         results are on the host. Returns one output dict per item (see :meth:`infer`).
 
         ``policy_timing``: ``infer_ms`` the whole call; ``pack_ms`` packing the request's arrays and key
-        into one buffer (``request_layout``); ``compute_ms`` the jitted call until its result is ready
+        into one buffer (``request_layout``; with ``host_transfer="pinned_host"`` also its copy into
+        pinned host memory); ``compute_ms`` the jitted call until its result is ready
         (the request's copy, the dispatch and the program); ``d2h_ms`` the result to host numpy (its copy
         is started as soon as the result exists; with ``host_transfer="pinned_host"`` the program wrote
         it to host memory already).
@@ -454,12 +454,12 @@ class Policy:
         fn = _jitted_sample_packed(self.model_cfg, layout, self.host_transfer)
         with self._device_lock:
             t0 = time.perf_counter()
-            # ONE buffer for the whole request (each array would be a transfer of its own); the call
-            # copies it (to the device, or to pinned host memory that the program reads itself)
+            # ONE buffer for the whole request (each array would be a transfer of its own)
             packed = layout.pack({**host, "rng": self._next_rng()})
             if request is not None:
-                # explicitly: a numpy argument of a jit with pinned_host in_shardings lands in device
-                # memory on GPU after the first call (jax's fast path; the program then rejects it)
+                # into pinned host memory here, not through a pinned_host in_sharding: on an H200 a numpy
+                # argument of such a jit reached the program in device memory after the first call
+                # (jax's fast path) and the program rejected it
                 packed = jax.device_put(packed, request)
             t1 = time.perf_counter()
             out = fn(self.params, packed)
