@@ -596,7 +596,7 @@ def _embodiment_tables(cfg: Config, stats_by_emb: dict) -> tuple[np.ndarray, np.
 
 def load_policy(checkpoint_dir: str, *, embodiment: str | None = None, max_batch: int = 8, seed: int = 0,
                 warmup: bool = False, step: int | None = None, vae_conv_impl: str | None = None,
-                motion_attention: str | None = None) -> Policy:
+                motion_attention: str | None = None, host_transfer: str = "device") -> Policy:
     """Restore a policy from a training checkpoint directory (params, config, norm stats, prompts).
 
     Args:
@@ -608,6 +608,8 @@ def load_policy(checkpoint_dir: str, *, embodiment: str | None = None, max_batch
       step: checkpoint step (default: the latest).
       vae_conv_impl, motion_attention: kernel choices, see :meth:`Policy.create` (default: "gemm" and
         "xla" on accelerators, the checkpoint config's on CPU).
+      host_transfer: see :class:`Policy` ("pinned_host" is experimental: not yet run on a GPU in its
+        current form, BENCHMARKS.md).
     """
     from pathlib import Path
 
@@ -653,7 +655,7 @@ def load_policy(checkpoint_dir: str, *, embodiment: str | None = None, max_batch
         cfg, params, table.prompts, np.asarray(table.table), action_scale=scale, action_offset=offset,
         embodiment_id=spec.slot, state_fn=state_fn, state_fn_jax=state_fn_jax, raw_state_dim=raw_dim,
         max_batch=max_batch, seed=seed, vae_conv_impl=vae_conv_impl, motion_attention=motion_attention,
-        metadata={"checkpoint": str(Path(checkpoint_dir).absolute()), "step": extras.get("step"),
+        host_transfer=host_transfer, metadata={"checkpoint": str(Path(checkpoint_dir).absolute()), "step": extras.get("step"),
                   "embodiment": name, "raw_action_dim": spec.raw_action_dim},
     )
     if warmup:

@@ -84,7 +84,9 @@ def test_serving_kernel_overrides(policy, tiny_checkpoint, monkeypatch):
     from wam_jax.models import wam
     from wam_jax.policy import load_policy
 
-    gemm = load_policy(str(tiny_checkpoint), max_batch=2, vae_conv_impl="gemm", motion_attention="cudnn")
+    gemm = load_policy(str(tiny_checkpoint), max_batch=2, vae_conv_impl="gemm", motion_attention="cudnn",
+                       host_transfer="pinned_host")
+    assert gemm.host_transfer == "pinned_host" and policy.host_transfer == "device"
     assert gemm.model_cfg.vae.conv_impl == "gemm" and policy.model_cfg.vae.conv_impl == "lax"
     assert gemm.model_cfg.motion.attention == "cudnn" and policy.model_cfg.motion.attention == "auto"
     assert dataclasses.replace(gemm.model_cfg, vae=policy.model_cfg.vae, motion=policy.model_cfg.motion) \

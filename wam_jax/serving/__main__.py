@@ -31,6 +31,8 @@ class ServeArgs:
     # attention; default: "gemm" and "xla" on accelerators, the checkpoint config's on CPU
     vae_conv_impl: str = ""
     motion_attention: str = ""
+    # where a call's request and result live: "device" or "pinned_host" (experimental; Policy.host_transfer)
+    host_transfer: str = "device"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -41,7 +43,7 @@ def main(argv: list[str] | None = None) -> None:
 
     policy = load_policy(args.checkpoint, embodiment=args.embodiment or None, max_batch=args.max_batch,
                          seed=args.seed, vae_conv_impl=args.vae_conv_impl or None,
-                         motion_attention=args.motion_attention or None)
+                         motion_attention=args.motion_attention or None, host_transfer=args.host_transfer)
     if args.warmup:
         times = policy.warmup()
         print("compiled batch sizes: " + ", ".join(f"{b}: {t:.1f}s" for b, t in times.items()), flush=True)
