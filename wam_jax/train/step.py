@@ -36,6 +36,10 @@ from wam_jax.configs import Config
 from wam_jax.train import optim, sharding
 from wam_jax.train.state import TrainState
 
+# L2 norm over a pytree: ``optax.tree.norm`` where this optax has it (``optax.global_norm`` is deprecated
+# there; the same number)
+tree_l2_norm = optax.tree.norm if hasattr(getattr(optax, "tree", None), "norm") else optax.global_norm
+
 PROMPT_ROWS = "prompt_rows"
 
 
@@ -125,7 +129,7 @@ def make_train_step(model, cfg: Config, stage: int, tx: optax.GradientTransforma
             loss = l_sum / accum
             metrics = jax.tree.map(lambda m: m / accum, m_sum)
 
-        grad_norm = optax.global_norm(grads)
+        grad_norm = tree_l2_norm(grads)
         finite = jnp.isfinite(loss) & jnp.isfinite(grad_norm)
         full_grads = {**grads, **jax.tree.map(jnp.zeros_like, frozen)}
         updates, new_opt = tx.update(full_grads, state.opt_state, state.params)
