@@ -225,7 +225,8 @@ class Policy:
 
     @host_transfer.setter
     def host_transfer(self, mode: str) -> None:
-        host_transfer_shardings(mode)  # raises for an unknown mode
+        # raises for an unknown mode; the request's sharding is built once here, not on every call
+        self._request_sharding = host_transfer_shardings(mode)[0]
         self._host_transfer = mode
 
     # ----------------------------------------------------------------------------- construction
@@ -450,17 +451,16 @@ class Policy:
             "embodiment_id": np.asarray([r.embodiment_id for r in rows], np.int32),
         }
         layout = request_layout(self.image_shape, self.state_dim, b)
-        request, _, _ = host_transfer_shardings(self.host_transfer)
         fn = _jitted_sample_packed(self.model_cfg, layout, self.host_transfer)
         with self._device_lock:
             t0 = time.perf_counter()
             # ONE buffer for the whole request (each array would be a transfer of its own)
             packed = layout.pack({**host, "rng": self._next_rng()})
-            if request is not None:
+            if self._request_sharding is not None:
                 # into pinned host memory here, not through a pinned_host in_sharding: on an H200 a numpy
                 # argument of such a jit reached the program in device memory after the first call
                 # (jax's fast path) and the program rejected it
-                packed = jax.device_put(packed, request)
+                packed = jax.device_put(packed, self._request_sharding)
             t1 = time.perf_counter()
             out = fn(self.params, packed)
             out.copy_to_host_async()

@@ -72,7 +72,7 @@ def test_even_when_differentiated_pads_only_under_differentiation():
 
 
 def test_resolve_rejects_unknown_and_fp32_cudnn():
-    with pytest.raises(ValueError, match="'auto', 'xla' or 'cudnn'"):
+    with pytest.raises(ValueError, match=r"one of \('auto', 'xla', 'cudnn'\), got 'flash'"):
         resolve_attention_impl("flash", jnp.bfloat16, 64)
     with pytest.raises(ValueError, match="bf16/fp16"):
         resolve_attention_impl("cudnn", jnp.float32, 64)

@@ -18,7 +18,7 @@ ATTENTION_KINDS = ("auto", "xla", "cudnn")  # the config values resolve_attentio
 def resolve_attention_impl(kind: str, dtype: Any, head_dim: int) -> str:
     """Map a config value ("auto" | "xla" | "cudnn") to a concrete jax implementation name."""
     if kind not in ATTENTION_KINDS:
-        raise ValueError(f"attention implementation must be 'auto', 'xla' or 'cudnn', got {kind!r}")
+        raise ValueError(f"attention implementation must be one of {ATTENTION_KINDS}, got {kind!r}")
     half = jnp.dtype(dtype) in (jnp.dtype(jnp.bfloat16), jnp.dtype(jnp.float16))
     if kind == "cudnn":
         if not half:
