@@ -1,6 +1,6 @@
 #!/bin/bash
 # One GPU call (carry [".whl_min"], timeout 590): the full-size stage-2 step at each SWEEP point
-# (REMAT:BATCH[:RESIDUAL], default below: batch 16 and the card's largest) on one initialised state, with a trace of two steps per point
+# (REMAT:BATCH[:RESIDUAL], default below: dots and dots_inputs at the card's largest batch) on one initialised state, with a trace of two steps per point
 # (busiest ops, idle gaps and the scope breakdown in the JSON; traces and HLO copied to $OUT).
 set -x
 python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl_min/*.whl
@@ -13,11 +13,13 @@ from wam_jax.nn.attention import attention
 q = jnp.ones((2, 17, 4, 64), jnp.bfloat16)
 g = jax.grad(lambda q: attention(q, q, q, 'cudnn').astype(jnp.float32).sum())(q)
 print('preflight cudnn grad ok', g.shape, g.dtype)" || exit 1
-# default sweep: batch 16 (the session-19 baseline) and the largest batch the card should hold at ~2 GiB per
-# sample over ~29 GiB of state (session 19, H200: 60.7 GiB peak at 16): 32 on a 141 GB H200, 20 on an H100
+# default sweep: "dots" against "dots_inputs" (also keeps the three bf16 modulated norms per block, so the
+# backward does not recompute the norm + modulation chain) at one batch. Estimated peaks (session 19, H200:
+# 60.7 GiB at dots 16 = 29 GiB of state + ~2 GiB per sample; dots_inputs ~2.3 GiB per sample): batch 32 on a
+# 141 GB H200 (~93 / ~103 GiB), batch 16 on an H100 (dots_inputs 20 would be ~75 GiB, too close to its cap)
 MIB=$(nvidia-smi --query-gpu=memory.total --format=csv,noheader,nounits | head -1)
-if [ "${MIB:-0}" -gt 100000 ]; then BIG=32; else BIG=20; fi
-timeout ${TRAIN_S:-560} python3 -m experiments.bench_train --run.out $OUT/bench_train.json --run.sweep ${SWEEP:-dots:16 dots:$BIG} \
+if [ "${MIB:-0}" -gt 100000 ]; then BIG=32; else BIG=16; fi
+timeout ${TRAIN_S:-560} python3 -m experiments.bench_train --run.out $OUT/bench_train.json --run.sweep ${SWEEP:-dots:$BIG dots_inputs:$BIG} \
   --run.steps 5 --run.warmup 1 --run.no-profile-vae --run.trace-dir /tmp/trace_train > $OUT/bench_train.log 2>&1
 tail -60 $OUT/bench_train.log
 # each point's Perfetto trace and HLO come back for `python -m wam_jax.trace_summary` here
