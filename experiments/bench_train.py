@@ -35,11 +35,15 @@ class BenchArgs:
     count_vae_flops: bool = True  # include the frozen VAE forward in model FLOPs (counted from its jaxpr)
     profile_vae: bool = True
     out: str = "runs/bench_train.json"
-    # "remat:batch[:residual]" points timed with ONE initialised state (e.g. "full:28 dots:12 dots:12:compute";
-    # residual = video.residual_dtype for that point, default the config's); replaces
-    # the batches / auto_grow chain. Order them smallest-risk first: an out-of-memory point may take the
-    # donated state with it and end the sweep.
+    # "remat:batch[:residual][@OPTION=VALUE,...]" points timed with ONE initialised state (e.g. "full:28
+    # dots:12 dots:12:compute dots:12@xla_gpu_enable_dynamic_slice_fusion=true"; residual =
+    # video.residual_dtype for that point, default the config's; after "@": XLA debug options for that
+    # point's compile only); replaces the batches / auto_grow chain. Order them smallest-risk first: an
+    # out-of-memory point may take the donated state with it and end the sweep.
     sweep: tuple[str, ...] = ()
+    # PRNG of the sweep's one param init: "unsafe_rbg" (other numbers, the init compiles ~3x faster;
+    # the step is unchanged) or "threefry" (the training init's numbers)
+    init_prng: str = "unsafe_rbg"
     trace_dir: str = ""  # with --run.sweep: trace two steps of each point here (busiest ops, idle gaps in the JSON)
 
 
@@ -49,28 +53,56 @@ def parse_args(argv):
     return parse_with_extra(BenchArgs, argv, default_preset="cosmos2b", description=__doc__, print_config=False)
 
 
-def parse_sweep(points) -> list[tuple[str, int, str | None]]:
-    """("full:28", "dots:12:compute") -> [("full", 28, None), ("dots", 12, "compute")] (None = the config's
+def parse_sweep(points) -> list[tuple]:
+    """("full:28", "dots:12:compute", "dots:12@xla_a=true,xla_b=2") -> [("full", 28, None), ("dots", 12,
+    "compute"), ("dots", 12, None, {"xla_a": True, "xla_b": 2})] (None = the config's
     video.residual_dtype); raises naming the bad entry."""
     from wam_jax.models.video_dit import REMAT_POLICIES, RESIDUAL_DTYPES
 
     out = []
     for p in points:
-        parts = str(p).split(":")
+        spec, _, opts = str(p).partition("@")
+        parts = spec.split(":")
         remat, b = parts[0], parts[1] if len(parts) > 1 else ""
         residual = parts[2] if len(parts) > 2 else None
         if (len(parts) not in (2, 3) or remat not in REMAT_POLICIES or not b.isdigit() or int(b) < 1
                 or residual not in (None, *RESIDUAL_DTYPES)):
-            raise ValueError(f"--run.sweep entry {p!r} must be REMAT:BATCH[:RESIDUAL] with REMAT in {REMAT_POLICIES}, "
-                             f"BATCH a positive integer and RESIDUAL in {RESIDUAL_DTYPES}, e.g. full:28 or dots:12:compute")
-        out.append((remat, int(b), residual))
+            raise ValueError(f"--run.sweep entry {p!r} must be REMAT:BATCH[:RESIDUAL][@OPTION=VALUE,...] with REMAT "
+                             f"in {REMAT_POLICIES}, BATCH a positive integer and RESIDUAL in {RESIDUAL_DTYPES}, "
+                             "e.g. full:28 or dots:12:compute")
+        if not opts:
+            if "@" in str(p):
+                raise ValueError(f"--run.sweep entry {p!r}: nothing after '@' (give OPTION=VALUE[,...] or drop the '@')")
+            out.append((remat, int(b), residual))
+            continue
+        options = {}
+        for kv in opts.split(","):
+            k, eq, v = kv.partition("=")
+            if not eq or not k.startswith("xla_") or not v:
+                raise ValueError(f"--run.sweep entry {p!r}: compiler option {kv!r} must be xla_NAME=VALUE, e.g. "
+                                 "xla_gpu_enable_dynamic_slice_fusion=true")
+            options[k] = _option_value(v)
+        out.append((remat, int(b), residual, options))
     return out
+
+
+def _option_value(v: str):
+    """XLA wants typed option values: "true"/"false" -> bool, "3" -> int, "0.5" -> float, else the string."""
+    if v.lower() in ("true", "false"):
+        return v.lower() == "true"
+    for cast in (int, float):
+        try:
+            return cast(v)
+        except ValueError:
+            pass
+    return v
 
 
 def _fmt_row(r: dict) -> str:
     mfu = r.get("mfu", float("nan"))
     residual = r.get("residual_dtype", "float32")
     remat = r["remat"] + ("" if residual == "float32" else f" + {residual} residual")
+    remat += "".join(f" + {k}={v}" for k, v in (r.get("compiler_options") or {}).items())
     sync_ms = r.get("step_time_sync_s", float("nan")) * 1e3
     return (f"| {r['device_kind']} | {r['stage']} | {r['per_device_batch']} | {remat} | "
             f"{r['step_time_s'] * 1e3:.1f} | {sync_ms:.1f} | {r['samples_per_s']:.2f} | {r['tokens_per_s']:.0f} | "
@@ -113,7 +145,7 @@ def main(argv=None) -> dict:
         results, errors = bench.bench_sweep(
             cfg, args.stage, parse_sweep(args.sweep), devices=jax.devices()[:1], steps=args.steps,
             warmup=args.warmup, vae_flops=vae_flops, trace_dir=args.trace_dir or None,
-            on_result=_print_point)
+            on_result=_print_point, param_prng_impl=None if args.init_prng == "threefry" else args.init_prng)
     i = 0
     while i < len(tried):
         b = tried[i]

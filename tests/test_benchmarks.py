@@ -37,19 +37,31 @@ def test_bench_train_sweep_points_parse_and_bad_ones_are_named():
     from experiments.bench_train import parse_sweep
 
     assert parse_sweep(["full:28", "dots:12:compute"]) == [("full", 28, None), ("dots", 12, "compute")]
-    for bad in ("dots", "dots:0", "flash:4", "dots:4:bf16", "dots:4:compute:x"):
+    for bad in ("dots", "dots:0", "flash:4", "dots:4:bf16", "dots:4:compute:x", "dots@xla_a=1"):
         with pytest.raises(ValueError, match=f"entry '{bad}' must be REMAT:BATCH"):
+            parse_sweep([bad])
+    # per-point XLA options, typed as XLA wants them
+    assert parse_sweep(["dots:4@xla_a=true,xla_b=2,xla_c=0.5,xla_d=x"]) == [
+        ("dots", 4, None, {"xla_a": True, "xla_b": 2, "xla_c": 0.5, "xla_d": "x"})]
+    for bad, what in (("dots:4@", "nothing after '@'"), ("dots:4@fast=1", "'fast=1' must be xla_NAME=VALUE"),
+                      ("dots:4@xla_a", "'xla_a' must be xla_NAME=VALUE")):
+        with pytest.raises(ValueError, match=what):
             parse_sweep([bad])
 
 
 def test_bench_train_sweep_runs_and_counts_flops(tmp_path, repo_root):
     out = tmp_path / "bench_train.json"
     _run(repo_root, "experiments.bench_train", "--config", "tiny", "--run.out", str(out), "--run.sweep",
-         "dots:2:compute", "--run.steps", "2", "--run.warmup", "1", "--run.no-profile-vae")
+         "dots:2:compute@xla_cpu_enable_fast_math=false", "dots:2@xla_no_such_option=true", "--run.steps", "2",
+         "--run.warmup", "1", "--run.no-profile-vae")
     r = json.loads(out.read_text())
-    assert not r["errors"], r["errors"]
+    # the point with an option XLA does not know fails alone, named, and does not take the state with it
+    (err,) = r["errors"]
+    assert "point dots_2_o1" in err and "xla_no_such_option" in err
     (p,) = r["results"]
     assert (p["remat"], p["per_device_batch"], p["residual_dtype"]) == ("dots", 2, "compute")
+    assert p["compiler_options"] == {"xla_cpu_enable_fast_math": False} and p["point_name"] == "dots_2_compute_o0"
+    assert p["init_param_prng"] == "unsafe_rbg"  # the sweep's default: the step is the same program
     assert math.isfinite(p["loss"]) and p["step_time_s"] > 0 and p["step_time_sync_s"] > 0
     f = p["flops_per_sample"]
     parts = f["vae"] + f["text"] + f["video_loss_pass"] + f["feature_pass"] + f["motion"]

@@ -1,5 +1,5 @@
 #!/bin/bash
-# One GPU call (carry [".whl_min"], timeout 590): the full-size stage-2 step at each SWEEP point
+# One GPU call (carry [".whl_min"], timeout 600): the full-size stage-2 step at each SWEEP point
 # (REMAT:BATCH[:RESIDUAL], default below: dots and dots_inputs at the card's largest batch) on one initialised state, with a trace of two steps per point
 # (busiest ops, idle gaps and the scope breakdown in the JSON; traces and HLO copied to $OUT).
 set -x
@@ -17,9 +17,14 @@ print('preflight cudnn grad ok', g.shape, g.dtype)" || exit 1
 # backward does not recompute the norm + modulation chain) at one batch. Estimated peaks (session 19, H200:
 # 60.7 GiB at dots 16 = 29 GiB of state + ~2 GiB per sample; dots_inputs ~2.3 GiB per sample): batch 32 on a
 # 141 GB H200 (~93 / ~103 GiB), batch 16 on an H100 (dots_inputs 20 would be ~75 GiB, too close to its cap)
+# The third point adds XLA's dynamic-slice fusion (per-point compile option): session 19's trace had 15.5 ms
+# per step of memcpy128 in the scans' command buffers (16 or 11 activation-sized copies per block), the
+# slices of the stacked saved activations that the GEMM custom calls cannot read in place.
+# The init draws its params with unsafe_rbg (bench_train's default: the init compiles ~3x faster).
 MIB=$(nvidia-smi --query-gpu=memory.total --format=csv,noheader,nounits | head -1)
 if [ "${MIB:-0}" -gt 100000 ]; then BIG=32; else BIG=16; fi
-timeout ${TRAIN_S:-560} python3 -m experiments.bench_train --run.out $OUT/bench_train.json --run.sweep ${SWEEP:-dots:$BIG dots_inputs:$BIG} \
+DSF=xla_gpu_enable_dynamic_slice_fusion=true
+timeout ${TRAIN_S:-570} python3 -m experiments.bench_train --run.out $OUT/bench_train.json --run.sweep ${SWEEP:-dots:$BIG dots_inputs:$BIG dots_inputs:$BIG@$DSF} \
   --run.steps 5 --run.warmup 1 --run.no-profile-vae --run.trace-dir /tmp/trace_train > $OUT/bench_train.log 2>&1
 tail -60 $OUT/bench_train.log
 # each point's Perfetto trace and HLO come back for `python -m wam_jax.trace_summary` here

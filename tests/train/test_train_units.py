@@ -218,6 +218,28 @@ def test_grad_accumulation_and_ema_match_the_full_batch_step():
     assert np.abs(e - q0).max() < np.abs(p3 - q0).max() and not np.array_equal(e, q0)
 
 
+def test_init_with_another_param_prng_changes_only_the_param_numbers():
+    """Trainer.init(param_prng_impl=...) (the benchmarks' fast-compiling init): same tree, shapes, dtypes,
+    step and state.rng (so the step's own randomness is unchanged); other, still random, param values."""
+    from wam_jax.train.loop import Trainer
+
+    cfg = configs.tiny()
+    mesh = sharding.make_mesh(configs.MeshConfig(data=1, fsdp=1), jax.devices()[:1])
+    spec = jax.ShapeDtypeStruct((3, cfg.model.text.max_tokens), jnp.int32)
+    tr = Trainer(cfg, 2, mesh, spec, model=_LinearWAM())
+    a, b = tr.init(jax.random.PRNGKey(0)), tr.init(jax.random.PRNGKey(0), "unsafe_rbg")
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+    assert [(x.shape, x.dtype) for x in jax.tree.leaves(a)] == [(x.shape, x.dtype) for x in jax.tree.leaves(b)]
+    np.testing.assert_array_equal(np.asarray(a.rng), np.asarray(b.rng))
+    assert int(a.step) == int(b.step) == 0
+    ka, kb = np.asarray(a.params["video"]["kernel"]), np.asarray(b.params["video"]["kernel"])
+    assert not np.array_equal(ka, kb) and np.isfinite(kb).all()
+    assert 0.5 < kb.std() / ka.std() < 2.0  # the same initializer, drawn from other bits
+    np.testing.assert_array_equal(np.asarray(b.params["video"]["bias"]), 0.0)  # zeros stay zeros
+    c = tr.init(jax.random.PRNGKey(0), "unsafe_rbg")
+    np.testing.assert_array_equal(np.asarray(c.params["video"]["kernel"]), kb)  # deterministic per key
+
+
 def test_init_from_checkpoint_skips_random_init_and_seeds_ema_with_loaded_params(tmp_path):
     """--train.init-from a checkpoint dir: params are the checkpoint's, step 0, and the EMA starts at the
     loaded params (not at a random init that the load then overwrites)."""

@@ -55,10 +55,13 @@ def bench_step(cfg: configs.Config, stage: int, per_device_batch: int, *, device
 def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices=None, data: int = 1,
                 steps: int = 5, warmup: int = 2, vae_flops: float | None = None,
                 raise_errors: bool = False, on_result=None,
-                trace_dir: str | None = None) -> tuple[list[dict[str, Any]], list[str]]:
-    """Time the step at each ``(remat, per_device_batch)`` or ``(remat, per_device_batch, residual_dtype)``
-    point (``residual_dtype``: the point's ``video.residual_dtype``, None = the config's) with ONE
-    initialised state.
+                trace_dir: str | None = None,
+                param_prng_impl: str | None = None) -> tuple[list[dict[str, Any]], list[str]]:
+    """Time the step at each ``(remat, per_device_batch[, residual_dtype[, compiler_options]])`` point
+    (``residual_dtype``: the point's ``video.residual_dtype``, None = the config's; ``compiler_options``:
+    a dict of XLA debug options for this point's compile only, e.g.
+    ``{"xla_gpu_enable_dynamic_slice_fusion": "true"}``, so flag A/Bs share one process and one state)
+    with ONE initialised state.
 
     The state (params, optimizer state, EMA) does not depend on the remat policy or the batch, so it is
     initialised once (at full size the init is minutes of device time) and carried from point to point:
@@ -70,7 +73,10 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
     next is dispatched (up to session 17 the reported step time), so ``sync_overhead_s`` is the host
     time per step that the device sat idle.
     ``trace_dir``: also trace two steps of each point (``wam_jax.trace_summary``) into
-    ``trace_dir/REMAT_BATCH[_RESIDUAL]`` and add the summary (busiest ops, idle gaps) as ``result["profile"]``.
+    ``trace_dir/NAME`` (NAME = ``REMAT_BATCH[_RESIDUAL][_oN]``, N = the point's index when it has compiler
+    options) and add the summary (busiest ops, idle gaps) as ``result["profile"]``.
+    ``param_prng_impl``: see :meth:`Trainer.init` (e.g. ``"unsafe_rbg"``: other init numbers, a much
+    shorter init compile; the step's program and its RNG are unchanged).
     """
     from wam_jax.train.loop import Trainer
 
@@ -80,23 +86,23 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
     mesh = sharding.make_mesh(mesh_cfg, devices)
     state, init_s = None, float("nan")
     results, errors = [], []
-    for point in points:
-        remat, b, residual = (*point, None)[:3]
+    for index, point in enumerate(points):
+        remat, b, residual, options = (*point, None, None)[:4]
         video = cfg.model.video if residual is None else dataclasses.replace(cfg.model.video, residual_dtype=residual)
         pcfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, remat=remat),
                                    model=dataclasses.replace(cfg.model, video=video))
-        name = f"{remat}_{b}" + ("" if residual is None else f"_{residual}")
+        name = f"{remat}_{b}" + ("" if residual is None else f"_{residual}") + (f"_o{index}" if options else "")
         try:
             tr = Trainer(pcfg, stage, mesh, _table_spec(pcfg))
             if state is None:
                 t0 = time.perf_counter()
-                state = jax.block_until_ready(tr.init(jax.random.PRNGKey(0)))
+                state = jax.block_until_ready(tr.init(jax.random.PRNGKey(0), param_prng_impl))
                 init_s = time.perf_counter() - t0
                 print(f"[bench] stage {stage} on {mesh.size} device(s): state initialised in {init_s:.0f}s",
                       flush=True)
             r, state = _time_point(tr, pcfg, stage, b, mesh, state, devices, steps, warmup, vae_flops,
-                                   None if trace_dir is None else os.path.join(trace_dir, name))
-            r["init_s"] = init_s
+                                   None if trace_dir is None else os.path.join(trace_dir, name), options)
+            r.update(init_s=init_s, init_param_prng=param_prng_impl or "threefry", point_name=name)
             results.append(r)
             if on_result is not None:
                 on_result(r)
@@ -121,9 +127,10 @@ def _table_spec(cfg: configs.Config) -> jax.ShapeDtypeStruct:
 
 def _time_point(tr, cfg: configs.Config, stage: int, per_device_batch: int, mesh, state, devices,
                 steps: int, warmup: int, vae_flops: float | None,
-                trace_dir: str | None = None) -> tuple[dict[str, Any], Any]:
-    """Compile and time one point (and trace it into ``trace_dir``); returns (result, the state after
-    the last step)."""
+                trace_dir: str | None = None,
+                compiler_options: dict[str, str] | None = None) -> tuple[dict[str, Any], Any]:
+    """Compile (with ``compiler_options``, XLA debug options for this compile only) and time one point
+    (and trace it into ``trace_dir``); returns (result, the state after the last step)."""
     from wam_jax.train.loop import example_batch, select_batch
 
     n = mesh.size
@@ -134,7 +141,7 @@ def _time_point(tr, cfg: configs.Config, stage: int, per_device_batch: int, mesh
     fn = tr.jitted(batch)
     rng = jax.random.PRNGKey(1)
     t1 = time.perf_counter()
-    compiled = fn.lower(state, batch, rng, table).compile()
+    compiled = fn.lower(state, batch, rng, table).compile(compiler_options=dict(compiler_options or {}) or None)
     compile_s = time.perf_counter() - t1
     print(f"[bench] remat {cfg.train.remat} batch {per_device_batch}/device: step compiled in {compile_s:.0f}s",
           flush=True)
@@ -170,6 +177,7 @@ def _time_point(tr, cfg: configs.Config, stage: int, per_device_batch: int, mesh
         "per_device_batch": per_device_batch, "global_batch": gb, "remat": cfg.train.remat,
         "residual_dtype": cfg.model.video.residual_dtype,
         "compute_dtype": cfg.model.compute_dtype, "attention": cfg.model.video.attention,
+        "compiler_options": dict(compiler_options or {}),
         "compile_s": compile_s, "step_times_s": times, "step_time_sync_s": sync_s,
         "sync_overhead_s": sync_s - step_s, **thr,
         "flops_per_sample": flops.as_dict(), "vae_flops_counted": vae_flops is not None,

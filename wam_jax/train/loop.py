@@ -119,8 +119,8 @@ class Trainer:
         def state_from(boxed, rng):
             return state_lib.create(nn.unbox(boxed), self.tx, rng, ema_groups=ema_groups)
 
-        def init_state(rng):
-            return state_from(init_variables(rng)["params"], rng)
+        def init_state(rng, param_rng=None):
+            return state_from(init_variables(rng if param_rng is None else param_rng)["params"], rng)
 
         def init_both(rng):
             boxed = init_variables(rng)["params"]
@@ -143,9 +143,23 @@ class Trainer:
         self._jit_step = None
         self._batch_spec = None
 
-    def init(self, rng) -> state_lib.TrainState:
-        """Fresh state, created directly with its shardings."""
-        return jax.jit(self._init_state, out_shardings=self.state_shardings)(rng)
+    def init(self, rng, param_prng_impl: str | None = None) -> state_lib.TrainState:
+        """Fresh state, created directly with its shardings.
+
+        ``param_prng_impl``: None draws the params from ``rng`` itself (threefry: the same numbers on every
+        mesh). A jax PRNG implementation name (e.g. ``"unsafe_rbg"``) draws them from a key of that
+        implementation seeded from ``rng`` instead: other numbers (which may also depend on the mesh),
+        but at full size the init compiles ~3x faster (82 -> 25 s on a CPU), which is what benchmarks
+        that only time the step want. ``state.rng`` is the same threefry key either way.
+        """
+        if param_prng_impl is None:
+            return jax.jit(self._init_state, out_shardings=self.state_shardings)(rng)
+
+        def init_with_impl(rng):
+            seed = jax.random.bits(jax.random.fold_in(rng, 1), (), jnp.uint32)
+            return self._init_state(rng, jax.random.key(seed, impl=param_prng_impl))
+
+        return jax.jit(init_with_impl, out_shardings=self.state_shardings)(rng)
 
     def init_from(self, source: str, rng) -> state_lib.TrainState:
         """Fresh state (step 0, new optimizer state) whose params come from ``--train.init-from``:
