@@ -24,8 +24,10 @@ print('preflight cudnn grad ok', g.shape, g.dtype)" || exit 1
 MIB=$(nvidia-smi --query-gpu=memory.total --format=csv,noheader,nounits | head -1)
 if [ "${MIB:-0}" -gt 100000 ]; then BIG=32; else BIG=16; fi
 DSF=xla_gpu_enable_dynamic_slice_fusion=true
+# TRACE=0 skips the traces (~20 s per point) when the device budget is short
+if [ "${TRACE:-1}" = 0 ]; then TRACE_ARGS=""; else TRACE_ARGS="--run.trace-dir /tmp/trace_train"; fi
 timeout ${TRAIN_S:-570} python3 -m experiments.bench_train --run.out $OUT/bench_train.json --run.sweep ${SWEEP:-dots:$BIG dots_inputs:$BIG dots_inputs:$BIG@$DSF} \
-  --run.steps 5 --run.warmup 1 --run.no-profile-vae --run.trace-dir /tmp/trace_train > $OUT/bench_train.log 2>&1
+  --run.steps ${STEPS:-5} --run.warmup 1 --run.no-profile-vae $TRACE_ARGS > $OUT/bench_train.log 2>&1
 tail -60 $OUT/bench_train.log
 # each point's Perfetto trace and HLO come back for `python -m wam_jax.trace_summary` here
 for d in /tmp/trace_train/*/; do
