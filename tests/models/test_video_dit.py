@@ -141,6 +141,33 @@ def test_text_changes_output(setup):
     assert not np.allclose(a, b)
 
 
+def test_text_projected_once_gives_the_same_numbers(setup):
+    """project_text + text_projected=True (a step's passes share one projection) == the inline projection,
+    values and param gradients; a raw embedding passed as projected is refused by shape."""
+    cfg, model, _, params, fwd, (lat, cm, ts, txt) = setup
+    assert cfg.use_crossattn_projection
+
+    def inline(p):
+        return model.apply(p, lat, cm, ts, txt)
+
+    def projected(p):
+        ctx = model.apply(p, txt, method=VideoDiT.project_text)
+        return model.apply(p, lat, cm, ts, ctx, text_projected=True)
+
+    ctx = jax.jit(lambda p: model.apply(p, txt, method=VideoDiT.project_text))(params)
+    assert ctx.shape == (B, 5, cfg.crossattn_dim)
+    np.testing.assert_allclose(np.asarray(jax.jit(projected)(params)), np.asarray(jax.jit(inline)(params)),
+                               rtol=1e-6, atol=1e-6)
+    ga = jax.jit(jax.grad(lambda p: jnp.sum(inline(p) ** 2)))(params)
+    gb = jax.jit(jax.grad(lambda p: jnp.sum(projected(p) ** 2)))(params)
+    gp = ga["params"]["crossattn_proj"]["kernel"]
+    assert float(jnp.abs(gp).max()) > 0  # the projection is trained through the projected path too
+    for a, b in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match=f"text_emb must be .*{cfg.crossattn_dim}"):
+        model.apply(params, lat, cm, ts, txt, text_projected=True)
+
+
 def test_every_param_has_logical_axes(setup):
     _, _, boxed, _, _, _ = setup
     leaves = jax.tree_util.tree_leaves(boxed["params"], is_leaf=lambda x: isinstance(x, nn.Partitioned))

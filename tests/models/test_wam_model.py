@@ -3,6 +3,7 @@
 import dataclasses
 
 import jax
+import jax.extend
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -94,6 +95,27 @@ def test_stage_losses(env):
     with pytest.raises(ValueError, match="stage"):
         model.apply({"params": params}, latents, rows, batch, 4, jax.random.PRNGKey(2),
                     method=MotionWAM.loss_from_latents)
+
+
+def _dots_with_operand(jaxpr, shape) -> int:
+    """dot_generals (in nested jaxprs too) with an operand of ``shape``."""
+    n = 0
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "dot_general" and any(tuple(v.aval.shape) == shape for v in eqn.invars):
+            n += 1
+        for sub in jax.extend.core.jaxprs_in_params(eqn.params):
+            n += _dots_with_operand(sub, shape)
+    return n
+
+
+def test_stage2_loss_projects_the_text_once(env):
+    """Both Video-DiT passes of a stage-2 loss read ONE text projection (its kernel meets one dot)."""
+    model, params, batch, rows, latents = env
+    kernel = params["video"]["crossattn_proj"]["kernel"].shape
+    assert kernel == (CFG.video.text_embed_dim, CFG.video.crossattn_dim)
+    jx = jax.make_jaxpr(lambda p: model.apply({"params": p}, latents, rows, batch, 2, jax.random.PRNGKey(2), 1,
+                                              True, method=MotionWAM.loss_from_latents))(params)
+    assert _dots_with_operand(jx.jaxpr, kernel) == 1
 
 
 def test_sample_actions_fixed_seed(env):

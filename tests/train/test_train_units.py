@@ -90,8 +90,10 @@ def test_flop_count_of_the_full_size_video_pass():
     s1 = metrics.train_flops_per_sample(configs.cosmos2b(), 1)
     s2 = metrics.train_flops_per_sample(configs.cosmos2b(), 2)
     assert s1.feature_pass == 0 and s1.motion == 0
-    # stage 2 adds the hooked pass (18 of 28 blocks, fwd+bwd) and the motion head
-    assert s2.feature_pass == pytest.approx(3 * (metrics.video_pass_flops(m, 18) + metrics.text_projection_flops(m)))
+    # stage 2 adds the hooked pass (18 of 28 blocks, fwd+bwd; the text is projected once for both passes)
+    # and the motion head
+    assert s2.feature_pass == pytest.approx(3 * metrics.video_pass_flops(m, 18))
+    assert s2.text == s1.text == 3 * metrics.text_projection_flops(m)
     assert s2.total > s1.total
     thr = metrics.throughput(2.0, 16, s2.total, 1, 989.4e12, 588)
     assert thr["mfu"] == pytest.approx(16 * s2.total / 2.0 / 989.4e12)

@@ -290,6 +290,8 @@ class VideoDiT(nn.Module):
         stop_after_block: int | None = None,
         time_cond: dict | None = None,
         text_kv: tuple[jax.Array, jax.Array] | None = None,
+        text_projected: bool = False,
+        project_text_only: bool = False,
     ) -> jax.Array:
         """Velocity prediction, or hooked block activations.
 
@@ -309,11 +311,16 @@ class VideoDiT(nn.Module):
             caller guarantees it belongs to ``timesteps`` and covers the blocks run.
           text_kv: :class:`TextKV` of ``text_emb`` (each (n_blocks, B|1, N, heads, hd)), or None: the
             cross-attention then reads the precomputed K/V (serving: once per prompt, not per chunk).
+          text_projected: ``text_emb`` is already :meth:`project_text`'s (B, N, crossattn_dim) output (a
+            step with several passes over the same prompts projects them once).
+          project_text_only: return :meth:`project_text` of ``text_emb`` (the other inputs are ignored).
 
         Returns:
           velocity (B, T, H, W, latent_channels) fp32, or the block-k activations.
         """
         cfg, dt = self.cfg, self.dtype
+        if project_text_only:
+            return self._text_context(text_emb)
         if self.remat not in REMAT_POLICIES:
             raise ValueError(f"VideoDiT remat must be one of {REMAT_POLICIES}, got {self.remat!r}")
         if cfg.scan_unroll < 1:
@@ -324,7 +331,7 @@ class VideoDiT(nn.Module):
         p, pt = cfg.patch_spatial, cfg.patch_temporal
         d, nh = cfg.model_channels, cfg.num_heads
         hd = d // nh
-        self._check_inputs(latents, cond_mask, timesteps, text_emb, padding_mask, stop_after_block)
+        self._check_inputs(latents, cond_mask, timesteps, text_emb, padding_mask, stop_after_block, text_projected)
         tp, hp, wp = t // pt, h // p, w // p
 
         # 1. inputs: [latent | condition mask | padding mask] channels, then channel-major patches.
@@ -351,13 +358,8 @@ class VideoDiT(nn.Module):
         else:
             t_emb, adaln_lora, mods = time_cond["t_emb"], time_cond["adaln_lora"], time_cond["block_mods"]
 
-        # 4. text: optional 100352 -> 1024 projection + exact GELU.
-        text = text_emb.astype(dt)
-        if cfg.use_crossattn_projection:
-            text = Dense(cfg.crossattn_dim, axes=("text_embed", "cross_embed"), use_bias=True, dtype=dt,
-                         name="crossattn_proj")(text)
-            text = nn.gelu(text, approximate=False)
-        text = text.astype(dt)
+        # 4. text: optional 100352 -> 1024 projection + exact GELU (unless the caller projected it).
+        text = text_emb.astype(dt) if text_projected else self._text_context(text_emb)
 
         # 5. blocks (one scan; truncated at the hook when asked).
         impl = resolve_attention_impl(cfg.attention, dt, hd)
@@ -379,14 +381,34 @@ class VideoDiT(nn.Module):
         x = x.transpose(0, 1, 6, 2, 4, 3, 5, 7).reshape(b, t, h, w, cfg.latent_channels)
         return x
 
+    def _text_context(self, text_emb: jax.Array) -> jax.Array:
+        """(B, N, text_embed_dim) -> (B, N, crossattn_dim) cross-attention context in the compute dtype:
+        ``crossattn_proj`` + exact GELU when ``use_crossattn_projection``, else a cast."""
+        cfg, dt = self.cfg, self.dtype
+        text = text_emb.astype(dt)
+        if cfg.use_crossattn_projection:
+            want = cfg.text_embed_dim
+            if text.ndim != 3 or text.shape[-1] != want:
+                raise ValueError(f"VideoDiT text_emb must be (B, N, {want}), got {text.shape}")
+            text = Dense(cfg.crossattn_dim, axes=("text_embed", "cross_embed"), use_bias=True, dtype=dt,
+                         name="crossattn_proj")(text)
+            text = nn.gelu(text, approximate=False)
+        return text.astype(dt)
+
+    def project_text(self, text_emb: jax.Array) -> jax.Array:
+        """The blocks' cross-attention context of ``text_emb`` (see :meth:`_text_context`); pass it back
+        with ``text_projected=True`` to run several passes over the same prompts with one projection."""
+        return self(None, None, None, text_emb, project_text_only=True)
+
     def features(self, latents, cond_mask, timesteps, text_emb, padding_mask=None, block: int | None = None,
-                 time_cond: dict | None = None, text_kv=None):
+                 time_cond: dict | None = None, text_kv=None, text_projected: bool = False):
         """Activations (B, L, model_channels) after ``block`` (default ``cfg.hook_block``); later blocks skipped."""
         k = self.cfg.hook_block if block is None else block
         return self(latents, cond_mask, timesteps, text_emb, padding_mask, stop_after_block=k, time_cond=time_cond,
-                    text_kv=text_kv)
+                    text_kv=text_kv, text_projected=text_projected)
 
-    def _check_inputs(self, latents, cond_mask, timesteps, text_emb, padding_mask, stop_after_block):
+    def _check_inputs(self, latents, cond_mask, timesteps, text_emb, padding_mask, stop_after_block,
+                      text_projected=False):
         cfg = self.cfg
         if latents.ndim != 5 or latents.shape[-1] != cfg.latent_channels:
             raise ValueError(f"VideoDiT latents must be (B, T, H, W, {cfg.latent_channels}), got {latents.shape}")
@@ -401,7 +423,7 @@ class VideoDiT(nn.Module):
         for name, arr in (("cond_mask", cond_mask), ("timesteps", timesteps)):
             if arr.shape != (b, t):
                 raise ValueError(f"VideoDiT {name} must be (B, T) = {(b, t)}, got {arr.shape}")
-        want = cfg.text_embed_dim if cfg.use_crossattn_projection else cfg.crossattn_dim
+        want = cfg.text_embed_dim if cfg.use_crossattn_projection and not text_projected else cfg.crossattn_dim
         if text_emb.ndim != 3 or text_emb.shape[0] != b or text_emb.shape[-1] != want:
             raise ValueError(f"VideoDiT text_emb must be (B={b}, N, {want}), got {text_emb.shape}")
         if padding_mask is not None and padding_mask.shape != (b, h, w):

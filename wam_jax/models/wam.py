@@ -93,7 +93,7 @@ class MotionWAM(nn.Module):
         return self.text(prompt_rows)
 
     def video_features(self, cond: Array, text_emb: Array, rng: Array, time_cond: dict | None = None,
-                       text_kv: tuple[Array, Array] | None = None) -> Array:
+                       text_kv: tuple[Array, Array] | None = None, text_projected: bool = False) -> Array:
         """Hooked feature pass: cond latents (B, nc, h, w, 16) -> (B, L, model_channels) block activations.
 
         Future latents start as pure N(0, I) noise at net time ``feature_sigma``; with
@@ -101,6 +101,7 @@ class MotionWAM(nn.Module):
         ``time_cond``: the hooked pass's :class:`~wam_jax.models.video_dit.TimeConditioning` (see
         :func:`serving_time_conditioning`; one-pass regime only), or None. ``text_kv``: the hooked
         pass's cross-attention K/V of ``text_emb`` (:func:`serving_text_kv`; one-pass regime only), or None.
+        ``text_projected``: ``text_emb`` is the Video DiT's ``project_text`` output already.
         """
         w = self.cfg.wam
         b, nc, h, wd, ch = cond.shape
@@ -118,10 +119,11 @@ class MotionWAM(nn.Module):
         times = feature_pass_times(self.cfg)
         for i in range(n - 1):
             lat, mask, tt = self._frame_inputs(cond, x, jnp.full((b,), times[i]))
-            v = self.video(lat, mask, tt, text_emb)
+            v = self.video(lat, mask, tt, text_emb, text_projected=text_projected)
             x = x - (times[i] - times[i + 1]) * v[:, nc:]
         lat, mask, tt = self._frame_inputs(cond, x, jnp.full((b,), times[-1]))
-        return self.video.features(lat, mask, tt, text_emb, time_cond=time_cond, text_kv=text_kv)
+        return self.video.features(lat, mask, tt, text_emb, time_cond=time_cond, text_kv=text_kv,
+                                   text_projected=text_projected)
 
     # ---------------------------------------------------------------------------------- inference
     def sample_actions(self, frames_t0: Array, state: Array, prompt_rows: Array, embodiment_id: Array,
@@ -167,15 +169,17 @@ class MotionWAM(nn.Module):
         return actions
 
     # ------------------------------------------------------------------------------------- losses
-    def video_loss(self, latents: Array, text_emb: Array, rng: Array) -> tuple[Array, dict]:
-        """Video FM loss on clean latents (B, T, h, w, 16); the first ``num_cond_latent_frames`` are cond."""
+    def video_loss(self, latents: Array, text_emb: Array, rng: Array,
+                   text_projected: bool = False) -> tuple[Array, dict]:
+        """Video FM loss on clean latents (B, T, h, w, 16); the first ``num_cond_latent_frames`` are cond.
+        ``text_projected``: ``text_emb`` is the Video DiT's ``project_text`` output already."""
         nc = self.cfg.wam.num_cond_latent_frames
         cond, x0 = latents[:, :nc], latents[:, nc:]
         k_t, k_z = jax.random.split(rng)
         t = flow.sample_uniform_time(k_t, (latents.shape[0],))
         z = jax.random.normal(k_z, x0.shape, jnp.float32)
         lat, mask, tt = self._frame_inputs(cond, flow.interpolate(x0, z, t), t)
-        v = self.video(lat, mask, tt, text_emb)
+        v = self.video(lat, mask, tt, text_emb, text_projected=text_projected)
         # conditioning frames: the exact velocity replaces the prediction (zero loss there).
         loss = flow.masked_mse(v[:, nc:], flow.velocity_target(x0, z))
         return loss, {"video_t_mean": jnp.mean(t)}
@@ -209,8 +213,10 @@ class MotionWAM(nn.Module):
             raise ValueError(f"stage must be 1, 2 or 3, got {stage}")
         w = self.cfg.wam
         k_video, k_feat, k_motion = jax.random.split(rng, 3)
-        text_emb = self.text_embeddings(prompt_rows)
-        v_loss, metrics = self.video_loss(latents, text_emb, k_video)
+        # the prompts' cross-attention context, projected ONCE for both passes: the 100352 -> 1024
+        # projection (and its weight gradient) is a large GEMM per pass
+        text_ctx = self.video.project_text(self.text_embeddings(prompt_rows))
+        v_loss, metrics = self.video_loss(latents, text_ctx, k_video, text_projected=True)
         metrics["video_loss"] = v_loss
         if stage == 1:
             metrics["loss"] = v_loss
@@ -218,7 +224,7 @@ class MotionWAM(nn.Module):
         missing = [k for k in MOTION_KEYS if k not in batch]
         if missing:
             raise KeyError(f"stage {stage} batch is missing {missing} (the stage-2/3 loader adds them)")
-        feats = self.video_features(latents[:, :w.num_cond_latent_frames], text_emb, k_feat)
+        feats = self.video_features(latents[:, :w.num_cond_latent_frames], text_ctx, k_feat, text_projected=True)
         if w.detach_video_features:
             feats = jax.lax.stop_gradient(feats)
         m_loss, m_metrics = self.motion_loss(feats, batch, k_motion, repeats, deterministic)

@@ -202,14 +202,13 @@ def train_flops_per_sample(cfg: Config, stage: int, *, vae_flops: float | None =
     """Model FLOPs of one training sample of ``stage`` (see module docstring)."""
     m = cfg.model
     vae = float(vae_flops) if vae_flops is not None else 0.0
-    text = text_projection_flops(m) * 3  # the projection lives in the (trainable) Video DiT
+    # the projection lives in the (trainable) Video DiT; projected once per step for all its passes
+    text = text_projection_flops(m) * 3
     video = 3 * video_pass_flops(m)
     feat = motion = 0.0
     if stage >= 2:
         w = m.wam
         fwd = (w.future_flow_steps - 1) * video_pass_flops(m) + video_pass_flops(m, m.video.hook_block + 1)
-        # the feature pass re-projects the text (same tokens) inside the Video DiT
-        fwd += text_projection_flops(m)
         feat = fwd * (1 if w.detach_video_features else 3)
         reps = cfg.train.stage(stage).repeated_diffusion_steps
         motion = 3 * (motion_context_flops(m) + reps * motion_velocity_flops(m))
