@@ -60,7 +60,7 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
     """Time the step at each ``(remat, per_device_batch[, residual_dtype[, compiler_options]])`` point
     (``residual_dtype``: the point's ``video.residual_dtype``, None = the config's; ``compiler_options``:
     a dict of XLA debug options for this point's compile only, e.g.
-    ``{"xla_gpu_enable_dynamic_slice_fusion": "true"}``, so flag A/Bs share one process and one state)
+    ``{"xla_gpu_enable_dynamic_slice_fusion": True}``, so flag A/Bs share one process and one state)
     with ONE initialised state.
 
     The state (params, optimizer state, EMA) does not depend on the remat policy or the batch, so it is
