@@ -101,13 +101,13 @@ def factory(**kw):
     return make
 
 
-def flat_params(workdir: str) -> dict[str, np.ndarray]:
-    """Latest checkpoint's params as {path: array} on one device."""
+def flat_params(workdir: str | os.PathLike, step: int | None = None) -> dict[str, np.ndarray]:
+    """The latest (or ``step``'s) checkpoint's params as {path: array} on one device."""
     from jax.tree_util import keystr, tree_flatten_with_path
 
     from wam_jax.train.checkpoint import load_for_inference
 
-    _, params, _ = load_for_inference(workdir, use_ema=False)
+    _, params, _ = load_for_inference(workdir, step=step, use_ema=False)
     return {keystr(p): np.asarray(v) for p, v in tree_flatten_with_path(params)[0]}
 
 
