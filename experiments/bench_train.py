@@ -141,6 +141,11 @@ def main(argv=None) -> dict:
     vae_flops = metrics.vae_encode_flops(cfg.model) if args.count_vae_flops else None
     results, errors = [], []
     tried = [] if args.sweep else list(args.batches)
+    if args.sweep and args.init_prng != "threefry":
+        try:  # a bad name fails here, once, not at every sweep point's init
+            jax.random.key(0, impl=args.init_prng)
+        except ValueError as e:
+            raise SystemExit(f"--run.init-prng {args.init_prng!r}: {e} (or 'threefry', the training init)") from None
     if args.sweep:
         results, errors = bench.bench_sweep(
             cfg, args.stage, parse_sweep(args.sweep), devices=jax.devices()[:1], steps=args.steps,

@@ -49,6 +49,13 @@ def test_bench_train_sweep_points_parse_and_bad_ones_are_named():
             parse_sweep([bad])
 
 
+def test_bench_train_refuses_an_unknown_init_prng():
+    from experiments.bench_train import main
+
+    with pytest.raises(SystemExit, match="--run.init-prng 'nope'.*unsafe_rbg"):
+        main(["--config", "tiny", "--run.sweep", "dots:2", "--run.init-prng", "nope"])
+
+
 def test_bench_train_sweep_runs_and_counts_flops(tmp_path, repo_root):
     out = tmp_path / "bench_train.json"
     _run(repo_root, "experiments.bench_train", "--config", "tiny", "--run.out", str(out), "--run.sweep",
