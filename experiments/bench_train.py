@@ -41,9 +41,12 @@ class BenchArgs:
     # point's compile only); replaces the batches / auto_grow chain. Order them smallest-risk first: an
     # out-of-memory point may take the donated state with it and end the sweep.
     sweep: tuple[str, ...] = ()
-    # PRNG of the sweep's one param init: "unsafe_rbg" (other numbers, the init compiles ~3x faster;
-    # the step is unchanged) or "threefry" (the training init's numbers)
+    # PRNG of the sweep's one param init: "unsafe_rbg" (other numbers, the init compiles ~3x faster on
+    # a CPU; the step is unchanged) or "threefry" (the training init's numbers)
     init_prng: str = "unsafe_rbg"
+    # where the sweep draws the params: "host" (the CPU backend, then copied to the device: the device
+    # init took 154-247 s of an H200 at full size) or "device" (the training loop's way)
+    init_on: str = "host"
     trace_dir: str = ""  # with --run.sweep: trace two steps of each point here (busiest ops, idle gaps in the JSON)
 
 
@@ -141,6 +144,8 @@ def main(argv=None) -> dict:
     vae_flops = metrics.vae_encode_flops(cfg.model) if args.count_vae_flops else None
     results, errors = [], []
     tried = [] if args.sweep else list(args.batches)
+    if args.sweep and args.init_on not in ("host", "device"):
+        raise SystemExit(f"--run.init-on {args.init_on!r}: must be 'host' or 'device'")
     if args.sweep and args.init_prng != "threefry":
         try:  # a bad name fails here, once, not at every sweep point's init
             jax.random.key(0, impl=args.init_prng)
@@ -150,7 +155,8 @@ def main(argv=None) -> dict:
         results, errors = bench.bench_sweep(
             cfg, args.stage, parse_sweep(args.sweep), devices=jax.devices()[:1], steps=args.steps,
             warmup=args.warmup, vae_flops=vae_flops, trace_dir=args.trace_dir or None,
-            on_result=_print_point, param_prng_impl=None if args.init_prng == "threefry" else args.init_prng)
+            on_result=_print_point, param_prng_impl=None if args.init_prng == "threefry" else args.init_prng,
+            params_on=args.init_on)
     i = 0
     while i < len(tried):
         b = tried[i]
@@ -209,8 +215,10 @@ def main(argv=None) -> dict:
               f"{f['motion'] / 1e12:.2f}); XLA counts {best['xla_flops_per_device_step'] / 1e12:.2f} TFLOP per "
               "step (includes rematerialised recompute)")
         goal = 0.45
-        if best["mfu"] == best["mfu"]:
-            print(f"MFU goal {goal:.0%}: {'met' if best['mfu'] >= goal else 'MISSED'} ({best['mfu']:.1%})")
+        top = max(results, key=lambda r: r["mfu"] if r["mfu"] == r["mfu"] else -1.0)  # NaN (no known peak) last
+        if top["mfu"] == top["mfu"]:
+            print(f"MFU goal {goal:.0%}: {'met' if top['mfu'] >= goal else 'MISSED'} (best point "
+                  f"{top.get('point_name', top['per_device_batch'])}: {top['mfu']:.1%})")
     out = {"results": results, "errors": errors, "profile": prof, "config": cfg.name,
            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
     if args.out:

@@ -54,6 +54,8 @@ def test_bench_train_refuses_an_unknown_init_prng():
 
     with pytest.raises(SystemExit, match="--run.init-prng 'nope'.*unsafe_rbg"):
         main(["--config", "tiny", "--run.sweep", "dots:2", "--run.init-prng", "nope"])
+    with pytest.raises(SystemExit, match="--run.init-on 'gpu': must be 'host' or 'device'"):
+        main(["--config", "tiny", "--run.sweep", "dots:2", "--run.init-on", "gpu"])
 
 
 def test_bench_train_sweep_runs_and_counts_flops(tmp_path, repo_root):
@@ -69,6 +71,7 @@ def test_bench_train_sweep_runs_and_counts_flops(tmp_path, repo_root):
     assert (p["remat"], p["per_device_batch"], p["residual_dtype"]) == ("dots", 2, "compute")
     assert p["compiler_options"] == {"xla_cpu_enable_fast_math": False} and p["point_name"] == "dots_2_compute_o0"
     assert p["init_param_prng"] == "unsafe_rbg"  # the sweep's default: the step is the same program
+    assert p["init_params_on"] == "host"  # drawn by the CPU backend, then copied (the sweep's default)
     assert math.isfinite(p["loss"]) and p["step_time_s"] > 0 and p["step_time_sync_s"] > 0
     f = p["flops_per_sample"]
     parts = f["vae"] + f["text"] + f["video_loss_pass"] + f["feature_pass"] + f["motion"]

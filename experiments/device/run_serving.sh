@@ -4,10 +4,11 @@
 # around the program; "pinned_host": the request and result in pinned host memory, copied by the program)
 # plus the trivial-program transfer variants, then chunk_policy alone (bench_infer, its own process).
 # FLAG_SETS adds XLA flag sets for chunk_policy, e.g. "cublas=--xla_gpu_enable_triton_gemm=false".
+# FLAG_S: seconds per flag set (compile + 35 calls); 100 s ran out on an H200 in session 21.
 python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl_min/*.whl 2>&1 | grep -v "already exists"
 export PYTHONPATH=/tmp/site PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > $OUT/gpu.txt
 timeout ${POLICY_S:-300} python3 -m experiments.bench_policy --config cosmos2b --run.iters 50 --run.warmup 5 \
   --run.max-batch ${MAX_BATCH:-1} --run.out $OUT/bench_policy.json 2>&1 | tee $OUT/bench_policy.log | tail -18
 python3 -m experiments.bench_infer --config cosmos2b --run.out $OUT/flags.json --run.iters 30 --run.warmup 5 \
-  --run.flag-set-timeout-s 100 --run.xla-flag-sets "serving=" $FLAG_SETS 2>&1 | tee $OUT/flags.log | tail -4
+  --run.flag-set-timeout-s ${FLAG_S:-220} --run.xla-flag-sets "serving=" $FLAG_SETS 2>&1 | tee $OUT/flags.log | tail -4

@@ -1,8 +1,9 @@
 #!/bin/bash
 # One GPU call (carry [".whl_min"], timeout 600): the full-size stage-2 step at each SWEEP point
-# (REMAT:BATCH[:RESIDUAL], default below: dots and dots_inputs at the card's largest batch) on one initialised state, with a trace of two steps per point
+# (REMAT:BATCH[:RESIDUAL][@XLA_OPTION=VALUE], default below) on one initialised state, with a trace of two steps per point
 # (busiest ops, idle gaps and the scope breakdown in the JSON; traces and HLO copied to $OUT).
 set -x
+rm -rf /tmp/trace_train  # a warm machine keeps the last call's traces
 python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl_min/*.whl
 export PYTHONPATH=/tmp/site PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > $OUT/gpu.txt
@@ -13,20 +14,21 @@ from wam_jax.nn.attention import attention
 q = jnp.ones((2, 17, 4, 64), jnp.bfloat16)
 g = jax.grad(lambda q: attention(q, q, q, 'cudnn').astype(jnp.float32).sum())(q)
 print('preflight cudnn grad ok', g.shape, g.dtype)" || exit 1
-# default sweep: "dots" against "dots_inputs" (also keeps the three bf16 modulated norms per block, so the
-# backward does not recompute the norm + modulation chain) at one batch. Estimated peaks (session 19, H200:
-# 60.7 GiB at dots 16 = 29 GiB of state + ~2 GiB per sample; dots_inputs ~2.3 GiB per sample): batch 32 on a
-# 141 GB H200 (~93 / ~103 GiB), batch 16 on an H100 (dots_inputs 20 would be ~75 GiB, too close to its cap)
-# The third point adds XLA's dynamic-slice fusion (per-point compile option): session 19's trace had 15.5 ms
-# per step of memcpy128 in the scans' command buffers (16 or 11 activation-sized copies per block), the
-# slices of the stacked saved activations that the GEMM custom calls cannot read in place.
-# The init draws its params with unsafe_rbg (bench_train's default: the init compiles ~3x faster).
+# default sweep (session 21 measured dots:32 at 42.8 % MFU and dots_inputs:32 at 42.4 % on an H200):
+# the baseline, the same point with XLA's dynamic-slice fusion (per-point compile option: session 21's
+# trace has 32.6 ms per step of memcpy128 in the scans' command buffers, the slices of the stacked saved
+# activations that the GEMM custom calls cannot read in place), then a larger batch (fixed per-step costs
+# such as the ~20 ms AdamW update weigh less). Peaks: dots 16 60.7 GiB, dots 32 80.1 GiB (H200), so
+# ~1.2 GiB per sample: 48 -> ~100 GiB of the H200's 128.6; on an H100 (~73 GiB usable) 16 and 20.
 MIB=$(nvidia-smi --query-gpu=memory.total --format=csv,noheader,nounits | head -1)
-if [ "${MIB:-0}" -gt 100000 ]; then BIG=32; else BIG=16; fi
+if [ "${MIB:-0}" -gt 100000 ]; then BIG=32; HUGE=48; else BIG=16; HUGE=20; fi
 DSF=xla_gpu_enable_dynamic_slice_fusion=true
 # TRACE=0 skips the traces (~20 s per point) when the device budget is short
 if [ "${TRACE:-1}" = 0 ]; then TRACE_ARGS=""; else TRACE_ARGS="--run.trace-dir /tmp/trace_train"; fi
-timeout ${TRAIN_S:-570} python3 -m experiments.bench_train --run.out $OUT/bench_train.json --run.sweep ${SWEEP:-dots:$BIG dots_inputs:$BIG dots_inputs:$BIG@$DSF} \
+# INIT_ON=device draws the params on the GPU (the training loop's way: 154-247 s of an H200 at full size);
+# the default "host" draws them with the CPU backend and copies them over
+timeout ${TRAIN_S:-570} python3 -m experiments.bench_train --run.out $OUT/bench_train.json --run.sweep ${SWEEP:-dots:$BIG dots:$BIG@$DSF dots:$HUGE} \
+  --run.init-on ${INIT_ON:-host} \
   --run.steps ${STEPS:-5} --run.warmup 1 --run.no-profile-vae $TRACE_ARGS > $OUT/bench_train.log 2>&1
 tail -60 $OUT/bench_train.log
 # each point's Perfetto trace and HLO come back for `python -m wam_jax.trace_summary` here

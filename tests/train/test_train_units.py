@@ -3,6 +3,7 @@ full-size (cosmos2b) train step traced on abstract inputs."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -240,6 +241,30 @@ def test_init_with_another_param_prng_changes_only_the_param_numbers():
     np.testing.assert_array_equal(np.asarray(b.params["video"]["bias"]), 0.0)  # zeros stay zeros
     c = tr.init(jax.random.PRNGKey(0), "unsafe_rbg")
     np.testing.assert_array_equal(np.asarray(c.params["video"]["kernel"]), kb)  # deterministic per key
+
+
+def test_init_with_params_drawn_on_the_host_equals_the_device_init():
+    """Trainer.init(params_on="host") (the benchmarks' init: the CPU backend draws the params, the state
+    is built on the devices): the same state as the device init, leaf for leaf, for both PRNGs, with the
+    state's shardings and the EMA seeded from the drawn params; a bad value is refused by name."""
+    from wam_jax.train.loop import Trainer
+
+    cfg = configs.tiny()
+    cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, ema_decay=0.9))
+    mesh = sharding.make_mesh(configs.MeshConfig(data=1, fsdp=1), jax.devices()[:1])
+    spec = jax.ShapeDtypeStruct((3, cfg.model.text.max_tokens), jnp.int32)
+    tr = Trainer(cfg, 2, mesh, spec, model=_LinearWAM())
+    for impl in (None, "unsafe_rbg"):
+        dev, host = tr.init(jax.random.PRNGKey(3), impl), tr.init(jax.random.PRNGKey(3), impl, params_on="host")
+        assert jax.tree.structure(dev) == jax.tree.structure(host)
+        for a, b, sh in zip(jax.tree.leaves(dev), jax.tree.leaves(host), jax.tree.leaves(tr.state_shardings),
+                            strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+            assert b.sharding.is_equivalent_to(sh, b.ndim)
+        assert set(host.ema) == {"video", "motion"}
+        np.testing.assert_array_equal(np.asarray(host.ema["video"]["kernel"]), np.asarray(host.params["video"]["kernel"]))
+    with pytest.raises(ValueError, match="params_on='gpu'.*'device' or 'host'"):
+        tr.init(jax.random.PRNGKey(0), params_on="gpu")
 
 
 def test_init_from_checkpoint_skips_random_init_and_seeds_ema_with_loaded_params(tmp_path):

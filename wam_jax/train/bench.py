@@ -56,7 +56,8 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
                 steps: int = 5, warmup: int = 2, vae_flops: float | None = None,
                 raise_errors: bool = False, on_result=None,
                 trace_dir: str | None = None,
-                param_prng_impl: str | None = None) -> tuple[list[dict[str, Any]], list[str]]:
+                param_prng_impl: str | None = None,
+                params_on: str = "device") -> tuple[list[dict[str, Any]], list[str]]:
     """Time the step at each ``(remat, per_device_batch[, residual_dtype[, compiler_options]])`` point
     (``residual_dtype``: the point's ``video.residual_dtype``, None = the config's; ``compiler_options``:
     a dict of XLA debug options for this point's compile only, e.g.
@@ -76,7 +77,9 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
     ``trace_dir/NAME`` (NAME = ``REMAT_BATCH[_RESIDUAL][_oN]``, N = the point's index when it has compiler
     options) and add the summary (busiest ops, idle gaps) as ``result["profile"]``.
     ``param_prng_impl``: see :meth:`Trainer.init` (e.g. ``"unsafe_rbg"``: other init numbers, a much
-    shorter init compile; the step's program and its RNG are unchanged).
+    init compile on a CPU; the step's program and its RNG are unchanged); ``params_on``: "host" draws
+    the params with the CPU backend and copies them over (:meth:`Trainer.init`: at full size minutes
+    less of device time than "device").
     """
     from wam_jax.train.loop import Trainer
 
@@ -96,13 +99,15 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
             tr = Trainer(pcfg, stage, mesh, _table_spec(pcfg))
             if state is None:
                 t0 = time.perf_counter()
-                state = jax.block_until_ready(tr.init(jax.random.PRNGKey(0), param_prng_impl))
+                state = jax.block_until_ready(tr.init(jax.random.PRNGKey(0), param_prng_impl, params_on))
                 init_s = time.perf_counter() - t0
-                print(f"[bench] stage {stage} on {mesh.size} device(s): state initialised in {init_s:.0f}s",
+                print(f"[bench] stage {stage} on {mesh.size} device(s): state initialised in {init_s:.0f}s "
+                      f"(params drawn on the {params_on}, {param_prng_impl or 'threefry'})",
                       flush=True)
             r, state = _time_point(tr, pcfg, stage, b, mesh, state, devices, steps, warmup, vae_flops,
                                    None if trace_dir is None else os.path.join(trace_dir, name), options)
-            r.update(init_s=init_s, init_param_prng=param_prng_impl or "threefry", point_name=name)
+            r.update(init_s=init_s, init_param_prng=param_prng_impl or "threefry", init_params_on=params_on,
+                     point_name=name)
             results.append(r)
             if on_result is not None:
                 on_result(r)

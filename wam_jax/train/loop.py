@@ -127,6 +127,7 @@ class Trainer:
             return boxed, state_from(boxed, rng)
 
         self._init_state = init_state
+        self._init_params = lambda param_rng: nn.unbox(init_variables(param_rng)["params"])
         self._state_from_params = lambda params, rng: state_lib.create(params, self.tx, rng, ema_groups=ema_groups)
         boxed, abstract = jax.eval_shape(init_both, jax.random.PRNGKey(0))
         self.param_logical = boxed
@@ -143,23 +144,43 @@ class Trainer:
         self._jit_step = None
         self._batch_spec = None
 
-    def init(self, rng, param_prng_impl: str | None = None) -> state_lib.TrainState:
+    def init(self, rng, param_prng_impl: str | None = None, params_on: str = "device") -> state_lib.TrainState:
         """Fresh state, created directly with its shardings.
 
         ``param_prng_impl``: None draws the params from ``rng`` itself (threefry: the same numbers on every
         mesh). A jax PRNG implementation name (e.g. ``"unsafe_rbg"``) draws them from a key of that
         implementation seeded from ``rng`` instead: other numbers (which may also depend on the mesh),
-        but at full size the init compiles ~3x faster (82 -> 25 s on a CPU), which is what benchmarks
-        that only time the step want. ``state.rng`` is the same threefry key either way.
+        and on a CPU the init compiles ~3x faster (82 -> 25 s at full size). ``state.rng`` is the same
+        threefry key either way.
+
+        ``params_on``: "device" (the default) draws the params on the state's devices. "host" draws
+        them with the host's CPU backend and copies them onto the state's shardings; the optimizer
+        state and EMA are then built on the devices. The same initializers; threefry bits do not depend
+        on the backend, so the numbers match "device" up to the backends' float rounding. It exists for
+        the single-GPU benchmarks: at full size the device init took 154-247 s of an H200 (sessions
+        19-21, most of it compiling thousands of RNG kernels), where the host draws 10.7 GB of params
+        in well under a minute. Single-process only (every process would copy the whole model).
         """
-        if param_prng_impl is None:
-            return jax.jit(self._init_state, out_shardings=self.state_shardings)(rng)
+        if params_on not in ("device", "host"):
+            raise ValueError(f"Trainer.init(params_on={params_on!r}): must be 'device' or 'host'")
+        impl_rng = None
+        if param_prng_impl is not None:
+            def impl_rng(rng):
+                seed = jax.random.bits(jax.random.fold_in(rng, 1), (), jnp.uint32)
+                return jax.random.key(seed, impl=param_prng_impl)
 
-        def init_with_impl(rng):
-            seed = jax.random.bits(jax.random.fold_in(rng, 1), (), jnp.uint32)
-            return self._init_state(rng, jax.random.key(seed, impl=param_prng_impl))
-
-        return jax.jit(init_with_impl, out_shardings=self.state_shardings)(rng)
+        if params_on == "device":
+            if impl_rng is None:
+                return jax.jit(self._init_state, out_shardings=self.state_shardings)(rng)
+            return jax.jit(lambda r: self._init_state(r, impl_rng(r)), out_shardings=self.state_shardings)(rng)
+        if jax.process_count() > 1:
+            raise ValueError(f"Trainer.init(params_on='host') is single-process; this job has "
+                             f"{jax.process_count()} processes: use params_on='device'")
+        cpu = jax.devices("cpu")[0]
+        host_rng = jax.device_put(rng, cpu)  # committed to the CPU: the draw below runs there
+        draw = self._init_params if impl_rng is None else (lambda r: self._init_params(impl_rng(r)))
+        params = jax.device_put(jax.jit(draw)(host_rng), self.state_shardings.params)
+        return jax.jit(self._state_from_params, out_shardings=self.state_shardings, donate_argnums=0)(params, rng)
 
     def init_from(self, source: str, rng) -> state_lib.TrainState:
         """Fresh state (step 0, new optimizer state) whose params come from ``--train.init-from``:
