@@ -72,7 +72,8 @@ def test_hook_does_not_compute_later_blocks(setup):
 
 
 def test_remat_same_values_and_grads(setup):
-    """remat "full" / "dots" / "dots_inputs" change what is saved for the backward pass, never the numbers."""
+    """remat "full" / "dots" / "dots_inputs" / "dots_attn" change what is saved for the backward pass, never
+    the numbers."""
     cfg, _, _, _, _, _ = setup
     cfg = dataclasses.replace(cfg, num_blocks=2, hook_block=0)
     k1, k2 = jax.random.split(jax.random.PRNGKey(5))
@@ -98,12 +99,46 @@ def test_remat_same_values_and_grads(setup):
 
     # "dots_inputs" keeps the three modulated norms of the (scanned) block on top of what "dots" keeps
     assert saved("dots_inputs") == saved("dots") + 3 and saved("full") < saved("dots")
+    assert saved("dots_attn") == saved("dots")  # XLA attention (this CPU) has no cuDNN forward to keep
     l1, g1 = vg("none")
-    for remat in ("full", "dots", "dots_inputs"):
+    for remat in ("full", "dots", "dots_inputs", "dots_attn"):
         l2, g2 = vg(remat)
         np.testing.assert_allclose(l1, l2, rtol=1e-6)
         for a, b in zip(jax.tree_util.tree_leaves(g1), jax.tree_util.tree_leaves(g2), strict=True):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-7)
+
+
+def test_dots_attn_keeps_the_attention_forward_for_the_backward():
+    """The "dots_attn" policy saves the results of a primitive named like jax's cuDNN attention forward,
+    traced (as jax's is) inside a custom VJP's forward, so the backward does not run it again; "dots"
+    runs it twice. A stand-in primitive, since cuDNN does not exist on a CPU; jax's own names are checked."""
+    from jax._src.cudnn import fused_attention_stablehlo as cudnn_attention
+    from jax.extend.core import Primitive
+
+    from wam_jax.models.video_dit import CUDNN_ATTENTION_FWD, dots_and_attention_saveable
+
+    for prim in (cudnn_attention._dot_product_attention_fwd_p, cudnn_attention._dot_product_attention_fwd_p_wrapper):
+        assert prim.name.startswith(CUDNN_ATTENTION_FWD), f"jax renamed its cuDNN attention forward: {prim.name}"
+    fake = Primitive(CUDNN_ATTENTION_FWD + "_wrapper")
+    fake.def_impl(lambda q: jnp.tanh(q))
+    fake.def_abstract_eval(lambda q: q)
+
+    @jax.custom_vjp
+    def attn(q):
+        return fake.bind(q)
+
+    def fwd(q):
+        o = fake.bind(q)
+        return o, o
+
+    attn.defvjp(fwd, lambda o, g: (g * (1 - o * o),))
+
+    def count(policy):
+        f = jax.checkpoint(lambda q: jnp.sin(attn(jnp.cos(q))).sum(), policy=policy)
+        return str(jax.make_jaxpr(jax.grad(f))(jnp.ones((3, 4)))).count(fake.name)
+
+    assert count(dots_and_attention_saveable) == 1
+    assert count(jax.checkpoint_policies.dots_with_no_batch_dims_saveable) == 2
 
 
 def test_unrolled_block_scan_same_numbers(setup):

@@ -18,7 +18,7 @@ Numerics: params fp32; the residual stream (unless ``cfg.residual_dtype="compute
 the final layer run in fp32; the big matmuls and attention run in ``dtype`` (bf16 on GPU).
 
 Blocks are one ``nn.scan`` over stacked params (leading logical axis ``layers``), optionally rematerialised
-("full" | "dots" | "dots_inputs", see ``REMAT_POLICIES``); ``stop_after_block=k`` scans only over the first k + 1 slices, so later blocks are not
+("full" | "dots" | "dots_inputs" | "dots_attn", see ``REMAT_POLICIES``); ``stop_after_block=k`` scans only over the first k + 1 slices, so later blocks are not
 computed (nor differentiated). ``cfg.scan_unroll`` unrolls the scan (serving sets it to the blocks run: a
 straight-line program without a per-block device loop; the params keep the stacked layout).
 """
@@ -42,10 +42,24 @@ from wam_jax.nn.rope import apply_rope_rotate_half, cosmos_rope_angles
 LN_EPS = 1e-6
 # What a block keeps for its backward: "none" everything, "full" only its input (all recomputed), "dots" the
 # matmul outputs (the fp32 norm / modulation / gate chain is recomputed), "dots_inputs" the matmul outputs
-# and the three bf16 modulated-norm matmul inputs (3 x L x D more per block; no norm recompute).
-REMAT_POLICIES = ("none", "full", "dots", "dots_inputs")
+# and the three bf16 modulated-norm matmul inputs (3 x L x D more per block; no norm recompute),
+# "dots_attn" the matmul outputs and the cuDNN attention forward's results (the two attention outputs,
+# 2 x L x D bf16 per block, and their softmax statistics), so the backward does not run the attention
+# forward again (with XLA attention, e.g. on a CPU, it is "dots").
+REMAT_POLICIES = ("none", "full", "dots", "dots_inputs", "dots_attn")
+# jax's cuDNN attention forward primitives ("dot_product_attention_fwd" and its "_wrapper"); the
+# test suite checks that jax still names them so
+CUDNN_ATTENTION_FWD = "dot_product_attention_fwd"
 RESIDUAL_DTYPES = ("float32", "compute")  # VideoDiTConfig.residual_dtype: fp32, or the compute dtype
 MATMUL_INPUT = "video_block_matmul_input"  # checkpoint_name of the modulated norms saved by "dots_inputs"
+
+
+def dots_and_attention_saveable(prim, *avals, **params) -> bool:
+    """Remat policy of "dots_attn": ``dots_with_no_batch_dims_saveable`` plus every result of jax's
+    cuDNN attention forward (its custom VJP's forward is traced inside the checkpoint, so the policy
+    sees that primitive and its saved results stand in for the recompute)."""
+    return (jax.checkpoint_policies.dots_with_no_batch_dims_saveable(prim, *avals, **params)
+            or prim.name.startswith(CUDNN_ATTENTION_FWD))
 
 
 def _modulate(x: jax.Array, shift: jax.Array, scale: jax.Array, t: int) -> jax.Array:
@@ -236,6 +250,8 @@ class BlockStack(nn.Module):
                 jax.checkpoint_policies.dots_with_no_batch_dims_saveable,
                 jax.checkpoint_policies.save_only_these_names(MATMUL_INPUT))
             block = nn.remat(Block, prevent_cse=False, policy=policy)
+        elif self.remat == "dots_attn":
+            block = nn.remat(Block, prevent_cse=False, policy=dots_and_attention_saveable)
         scanned = nn.scan(
             block,
             variable_axes={"params": 0},
@@ -272,7 +288,7 @@ class VideoDiT(nn.Module):
     Attributes:
       cfg: the network config (``cosmos2b`` preset = the released 2B).
       dtype: compute dtype of matmuls/attention (params stay fp32).
-      remat: "none" | "full" | "dots" | "dots_inputs" rematerialisation of each block (REMAT_POLICIES).
+      remat: "none" | "full" | "dots" | "dots_inputs" | "dots_attn" rematerialisation of each block (REMAT_POLICIES).
     """
 
     cfg: VideoDiTConfig

@@ -272,6 +272,8 @@ def activation_bytes_per_device(cfg: Config, stage: int, per_device_batch: int, 
         blocks = saved_inputs + n_blocks * dots + block_internal
     elif remat == "dots_inputs":  # + the three bf16 modulated norms fed to the matmuls
         blocks = saved_inputs + n_blocks * (dots + b * 3 * L * D * cb) + block_internal
+    elif remat == "dots_attn":  # + the two attention outputs (bf16) and their softmax statistics (fp32)
+        blocks = saved_inputs + n_blocks * (dots + b * (2 * L * D * cb + 2 * heads * L * 4)) + block_internal
     else:
         blocks = n_blocks * (block_internal + b * L * D * 4)
     text = b * N * (v.text_embed_dim * cb + v.crossattn_dim * cb * 2) * (2 if stage >= 2 else 1)
