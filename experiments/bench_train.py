@@ -47,6 +47,9 @@ class BenchArgs:
     # where the sweep draws the params: "host" (the CPU backend, then copied to the device: the device
     # init took 154-247 s of an H200 at full size) or "device" (the training loop's way)
     init_on: str = "host"
+    # XLA's per-fusion autotune cache for the sweep's compiles ("" = off): later points reuse the GEMM and
+    # fusion autotuning of earlier ones (compile time only; an XLA without the option is noted and skipped)
+    autotune_cache_dir: str = ""
     trace_dir: str = ""  # with --run.sweep: trace two steps of each point here (busiest ops, idle gaps in the JSON)
 
 
@@ -156,7 +159,7 @@ def main(argv=None) -> dict:
             cfg, args.stage, parse_sweep(args.sweep), devices=jax.devices()[:1], steps=args.steps,
             warmup=args.warmup, vae_flops=vae_flops, trace_dir=args.trace_dir or None,
             on_result=_print_point, param_prng_impl=None if args.init_prng == "threefry" else args.init_prng,
-            params_on=args.init_on)
+            params_on=args.init_on, autotune_cache_dir=args.autotune_cache_dir or None)
     i = 0
     while i < len(tried):
         b = tried[i]

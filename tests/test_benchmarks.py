@@ -62,7 +62,7 @@ def test_bench_train_sweep_runs_and_counts_flops(tmp_path, repo_root):
     out = tmp_path / "bench_train.json"
     _run(repo_root, "experiments.bench_train", "--config", "tiny", "--run.out", str(out), "--run.sweep",
          "dots:2:compute@xla_cpu_enable_fast_math=false", "dots:2@xla_no_such_option=true", "--run.steps", "2",
-         "--run.warmup", "1", "--run.no-profile-vae")
+         "--run.warmup", "1", "--run.no-profile-vae", "--run.autotune-cache-dir", str(tmp_path / "autotune"))
     r = json.loads(out.read_text())
     # the point with an option XLA does not know fails alone, named, and does not take the state with it
     (err,) = r["errors"]
@@ -72,6 +72,8 @@ def test_bench_train_sweep_runs_and_counts_flops(tmp_path, repo_root):
     assert p["compiler_options"] == {"xla_cpu_enable_fast_math": False} and p["point_name"] == "dots_2_compute_o0"
     assert p["init_param_prng"] == "unsafe_rbg"  # the sweep's default: the step is the same program
     assert p["init_params_on"] == "host"  # drawn by the CPU backend, then copied (the sweep's default)
+    # the autotune cache option reached the compile (a GPU option: XLA:CPU accepts it and ignores it)
+    assert p["autotune_cache_dir"] == str(tmp_path / "autotune")
     assert math.isfinite(p["loss"]) and p["step_time_s"] > 0 and p["step_time_sync_s"] > 0
     f = p["flops_per_sample"]
     parts = f["vae"] + f["text"] + f["video_loss_pass"] + f["feature_pass"] + f["motion"]

@@ -3,7 +3,7 @@
 # (REMAT:BATCH[:RESIDUAL][@XLA_OPTION=VALUE], default below) on one initialised state, with a trace of two steps per point
 # (busiest ops, idle gaps and the scope breakdown in the JSON; traces and HLO copied to $OUT).
 set -x
-rm -rf /tmp/trace_train  # a warm machine keeps the last call's traces
+rm -rf /tmp/trace_train  # a warm machine keeps the last call's traces (the autotune cache may stay)
 python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl_min/*.whl
 export PYTHONPATH=/tmp/site PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > $OUT/gpu.txt
@@ -28,10 +28,12 @@ if [ "${MIB:-0}" -gt 100000 ]; then BIG=32; HUGE=48; else BIG=16; HUGE=20; fi
 DSF=xla_gpu_enable_dynamic_slice_fusion=true
 # TRACE=0 skips the traces (~20 s per point) when the device budget is short
 if [ "${TRACE:-1}" = 0 ]; then TRACE_ARGS=""; else TRACE_ARGS="--run.trace-dir /tmp/trace_train"; fi
+# The points share XLA's per-fusion autotune cache (/tmp/xla_autotune), so the second and later compiles
+# reuse the GEMM and fusion autotuning of the first (same kernels at the same batch).
 # INIT_ON=device draws the params on the GPU (the training loop's way: 154-247 s of an H200 at full size);
 # the default "host" draws them with the CPU backend and copies them over
 timeout ${TRAIN_S:-570} python3 -m experiments.bench_train --run.out $OUT/bench_train.json --run.sweep ${SWEEP:-dots:$BIG dots_attn:$BIG dots:$BIG@$DSF} \
-  --run.init-on ${INIT_ON:-host} \
+  --run.init-on ${INIT_ON:-host} --run.autotune-cache-dir /tmp/xla_autotune \
   --run.steps ${STEPS:-5} --run.warmup 1 --run.no-profile-vae $TRACE_ARGS > $OUT/bench_train.log 2>&1
 tail -60 $OUT/bench_train.log
 # each point's Perfetto trace and HLO come back for `python -m wam_jax.trace_summary` here

@@ -26,6 +26,9 @@ from wam_jax.train import metrics, sharding
 GiB = float(1 << 30)
 
 
+AUTOTUNE_CACHE_OPTION = "xla_gpu_per_fusion_autotune_cache_dir"
+
+
 def device_peak_bytes(devices) -> list[float]:
     out = []
     for d in devices:
@@ -57,7 +60,8 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
                 raise_errors: bool = False, on_result=None,
                 trace_dir: str | None = None,
                 param_prng_impl: str | None = None,
-                params_on: str = "device") -> tuple[list[dict[str, Any]], list[str]]:
+                params_on: str = "device",
+                autotune_cache_dir: str | None = None) -> tuple[list[dict[str, Any]], list[str]]:
     """Time the step at each ``(remat, per_device_batch[, residual_dtype[, compiler_options]])`` point
     (``residual_dtype``: the point's ``video.residual_dtype``, None = the config's; ``compiler_options``:
     a dict of XLA debug options for this point's compile only, e.g.
@@ -79,7 +83,11 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
     ``param_prng_impl``: see :meth:`Trainer.init` (e.g. ``"unsafe_rbg"``: other init numbers, a much
     init compile on a CPU; the step's program and its RNG are unchanged); ``params_on``: "host" draws
     the params with the CPU backend and copies them over (:meth:`Trainer.init`: at full size minutes
-    less of device time than "device").
+    less of device time than "device"). ``autotune_cache_dir``: XLA's per-fusion autotune cache
+    (``xla_gpu_per_fusion_autotune_cache_dir``) for every point's compile, so a point reuses the GEMM and
+    fusion autotuning of the points before it (the same kernels at the same batch) instead of redoing
+    it; it changes compile time only. An XLA that does not know the option is reported in the errors
+    and the sweep runs without it.
     """
     from wam_jax.train.loop import Trainer
 
@@ -89,6 +97,15 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
     mesh = sharding.make_mesh(mesh_cfg, devices)
     state, init_s = None, float("nan")
     results, errors = [], []
+    shared_options = {}
+    if autotune_cache_dir:
+        shared_options = {AUTOTUNE_CACHE_OPTION: os.path.abspath(autotune_cache_dir)}
+        try:  # once, on a trivial program: an unknown option would otherwise fail every point
+            jax.jit(lambda x: x + 1).lower(jnp.float32(0)).compile(compiler_options=shared_options)
+        except Exception as e:  # noqa: BLE001 - compile time only: the sweep goes on without it
+            errors.append(f"autotune cache {autotune_cache_dir!r} not used: {type(e).__name__}: {str(e)[:200]}")
+            print("NOTE", errors[-1], flush=True)
+            shared_options = {}
     for index, point in enumerate(points):
         remat, b, residual, options = (*point, None, None)[:4]
         video = cfg.model.video if residual is None else dataclasses.replace(cfg.model.video, residual_dtype=residual)
@@ -105,9 +122,10 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
                       f"(params drawn on the {params_on}, {param_prng_impl or 'threefry'})",
                       flush=True)
             r, state = _time_point(tr, pcfg, stage, b, mesh, state, devices, steps, warmup, vae_flops,
-                                   None if trace_dir is None else os.path.join(trace_dir, name), options)
+                                   None if trace_dir is None else os.path.join(trace_dir, name), options,
+                                   shared_options)
             r.update(init_s=init_s, init_param_prng=param_prng_impl or "threefry", init_params_on=params_on,
-                     point_name=name)
+                     point_name=name, autotune_cache_dir=shared_options.get(AUTOTUNE_CACHE_OPTION))
             results.append(r)
             if on_result is not None:
                 on_result(r)
@@ -133,9 +151,11 @@ def _table_spec(cfg: configs.Config) -> jax.ShapeDtypeStruct:
 def _time_point(tr, cfg: configs.Config, stage: int, per_device_batch: int, mesh, state, devices,
                 steps: int, warmup: int, vae_flops: float | None,
                 trace_dir: str | None = None,
-                compiler_options: dict[str, str] | None = None) -> tuple[dict[str, Any], Any]:
-    """Compile (with ``compiler_options``, XLA debug options for this compile only) and time one point
-    (and trace it into ``trace_dir``); returns (result, the state after the last step)."""
+                compiler_options: dict[str, Any] | None = None,
+                shared_options: dict[str, Any] | None = None) -> tuple[dict[str, Any], Any]:
+    """Compile (with ``compiler_options``, XLA debug options for this compile only, on top of the
+    sweep's ``shared_options``) and time one point (and trace it into ``trace_dir``); returns (result,
+    the state after the last step)."""
     from wam_jax.train.loop import example_batch, select_batch
 
     n = mesh.size
@@ -146,7 +166,8 @@ def _time_point(tr, cfg: configs.Config, stage: int, per_device_batch: int, mesh
     fn = tr.jitted(batch)
     rng = jax.random.PRNGKey(1)
     t1 = time.perf_counter()
-    compiled = fn.lower(state, batch, rng, table).compile(compiler_options=dict(compiler_options or {}) or None)
+    options = {**(shared_options or {}), **(compiler_options or {})}
+    compiled = fn.lower(state, batch, rng, table).compile(compiler_options=options or None)
     compile_s = time.perf_counter() - t1
     print(f"[bench] remat {cfg.train.remat} batch {per_device_batch}/device: step compiled in {compile_s:.0f}s",
           flush=True)

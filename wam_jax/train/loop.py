@@ -158,8 +158,8 @@ class Trainer:
         state and EMA are then built on the devices. The same initializers; threefry bits do not depend
         on the backend, so the numbers match "device" up to the backends' float rounding. It exists for
         the single-GPU benchmarks: at full size the device init took 154-247 s of an H200 (sessions
-        19-21, most of it compiling thousands of RNG kernels), where the host draws 10.7 GB of params
-        in well under a minute. Single-process only (every process would copy the whole model).
+        19-21, not profiled), where a 2-core CPU draws the 10.7 GB of params in ~70 s (compile
+        included). Single-process only (every process would copy the whole model).
         """
         if params_on not in ("device", "host"):
             raise ValueError(f"Trainer.init(params_on={params_on!r}): must be 'device' or 'host'")
@@ -176,7 +176,11 @@ class Trainer:
         if jax.process_count() > 1:
             raise ValueError(f"Trainer.init(params_on='host') is single-process; this job has "
                              f"{jax.process_count()} processes: use params_on='device'")
-        cpu = jax.devices("cpu")[0]
+        try:
+            cpu = jax.devices("cpu")[0]
+        except RuntimeError as e:
+            raise ValueError(f"Trainer.init(params_on='host') needs jax's CPU backend ({e}); include 'cpu' in "
+                             "JAX_PLATFORMS (e.g. JAX_PLATFORMS=cuda,cpu) or use params_on='device'") from e
         host_rng = jax.device_put(rng, cpu)  # committed to the CPU: the draw below runs there
         draw = self._init_params if impl_rng is None else (lambda r: self._init_params(impl_rng(r)))
         params = jax.device_put(jax.jit(draw)(host_rng), self.state_shardings.params)
