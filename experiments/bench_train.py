@@ -63,7 +63,15 @@ def parse_sweep(points) -> list[tuple]:
     """("full:28", "dots:12:compute", "dots:12@xla_a=true,xla_b=2") -> [("full", 28, None), ("dots", 12,
     "compute"), ("dots", 12, None, {"xla_a": True, "xla_b": 2})] (None = the config's
     video.residual_dtype); raises naming the bad entry."""
-    from wam_jax.models.video_dit import REMAT_POLICIES, RESIDUAL_DTYPES
+    from wam_jax.models.remat import REMAT_POLICIES, parse_remat
+    from wam_jax.models.video_dit import RESIDUAL_DTYPES
+
+    def valid_remat(spec: str) -> bool:
+        try:
+            parse_remat(spec)
+        except ValueError:
+            return False
+        return True
 
     out = []
     for p in points:
@@ -71,11 +79,11 @@ def parse_sweep(points) -> list[tuple]:
         parts = spec.split(":")
         remat, b = parts[0], parts[1] if len(parts) > 1 else ""
         residual = parts[2] if len(parts) > 2 else None
-        if (len(parts) not in (2, 3) or remat not in REMAT_POLICIES or not b.isdigit() or int(b) < 1
+        if (len(parts) not in (2, 3) or not valid_remat(remat) or not b.isdigit() or int(b) < 1
                 or residual not in (None, *RESIDUAL_DTYPES)):
             raise ValueError(f"--run.sweep entry {p!r} must be REMAT:BATCH[:RESIDUAL][@OPTION=VALUE,...] with REMAT "
-                             f"in {REMAT_POLICIES}, BATCH a positive integer and RESIDUAL in {RESIDUAL_DTYPES}, "
-                             "e.g. full:28 or dots:12:compute")
+                             f"a remat spec such as {REMAT_POLICIES} (wam_jax.models.remat), BATCH a positive "
+                             f"integer and RESIDUAL in {RESIDUAL_DTYPES}, e.g. full:28, dots+attn:32 or dots:12:compute")
         if not opts:
             if "@" in str(p):
                 raise ValueError(f"--run.sweep entry {p!r}: nothing after '@' (give OPTION=VALUE[,...] or drop the '@')")

@@ -4,6 +4,7 @@ layouts equal the reference layout, and the train step's FLOP count adds up."""
 
 import json
 import math
+import re
 import subprocess
 import sys
 
@@ -36,9 +37,11 @@ def test_bench_infer_quick_runs_and_its_layouts_agree(tmp_path, repo_root):
 def test_bench_train_sweep_points_parse_and_bad_ones_are_named():
     from experiments.bench_train import parse_sweep
 
-    assert parse_sweep(["full:28", "dots:12:compute"]) == [("full", 28, None), ("dots", 12, "compute")]
-    for bad in ("dots", "dots:0", "flash:4", "dots:4:bf16", "dots:4:compute:x", "dots@xla_a=1"):
-        with pytest.raises(ValueError, match=f"entry '{bad}' must be REMAT:BATCH"):
+    assert parse_sweep(["full:28", "dots:12:compute", "dots+attn+lnstats:32"]) == [
+        ("full", 28, None), ("dots", 12, "compute"), ("dots+attn+lnstats", 32, None)]
+    for bad in ("dots", "dots:0", "flash:4", "dots:4:bf16", "dots:4:compute:x", "dots@xla_a=1", "dots+bad:4",
+                "full+attn:4"):
+        with pytest.raises(ValueError, match=f"entry '{re.escape(bad)}' must be REMAT:BATCH"):
             parse_sweep([bad])
     # per-point XLA options, typed as XLA wants them
     assert parse_sweep(["dots:4@xla_a=true,xla_b=2,xla_c=0.5,xla_d=x"]) == [

@@ -203,7 +203,8 @@ class TrainConfig:
     grad_clip: float = 1.0
     grad_accum: int = 1
     ema_decay: float = 0.0  # 0 = no EMA
-    remat: Literal["none", "full", "dots", "dots_inputs", "dots_attn"] = "full"  # video_dit.REMAT_POLICIES
+    # Video-DiT block remat spec: "none", "full", "dots" or "dots+EXTRA[+EXTRA]" (wam_jax.models.remat)
+    remat: str = "full"
     seed: int = 0
     log_every: int = 1
     ckpt_every: int = 10

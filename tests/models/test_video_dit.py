@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 
 import flax.linen as nn
 import jax
@@ -72,8 +73,8 @@ def test_hook_does_not_compute_later_blocks(setup):
 
 
 def test_remat_same_values_and_grads(setup):
-    """remat "full" / "dots" / "dots_inputs" / "dots_attn" change what is saved for the backward pass, never
-    the numbers."""
+    """Every remat spec ("full", "dots", "dots+norms", "dots+attn", "dots+lnstats", combinations) changes
+    what is saved for the backward pass, never the numbers; a bad spec is refused naming the grammar."""
     cfg, _, _, _, _, _ = setup
     cfg = dataclasses.replace(cfg, num_blocks=2, hook_block=0)
     k1, k2 = jax.random.split(jax.random.PRNGKey(5))
@@ -97,11 +98,24 @@ def test_remat_same_values_and_grads(setup):
             print_saved_residuals(lambda p: jnp.mean(mod.apply(p, *args) ** 2), params)
         return len(buf.getvalue().splitlines())
 
-    # "dots_inputs" keeps the three modulated norms of the (scanned) block on top of what "dots" keeps
-    assert saved("dots_inputs") == saved("dots") + 3 and saved("full") < saved("dots")
-    assert saved("dots_attn") == saved("dots")  # XLA attention (this CPU) has no cuDNN forward to keep
+    # "dots+norms" keeps the three modulated norms of the (scanned) block on top of what "dots" keeps,
+    # "dots+lnstats" the three LayerNorms' mean and 1/std
+    assert saved("dots_inputs") == saved("dots+norms") == saved("dots") + 3 and saved("full") < saved("dots")
+    assert saved("dots+lnstats") == saved("dots") + 6
+
+    def reductions(remat):  # reduce_sums in the grad program (the scanned body appears once)
+        mod = VideoDiT(cfg, remat=remat)
+        return str(jax.make_jaxpr(jax.grad(lambda p: jnp.mean(mod.apply(p, *args) ** 2)))(params)).count("reduce_sum")
+
+    # with the stats kept, the backward no longer recomputes the three norms' mean and variance
+    assert reductions("dots+lnstats") == reductions("dots") - 6
+    assert saved("dots+attn") == saved("dots")  # XLA attention (this CPU) has no cuDNN forward to keep
+    assert saved("dots+attn+lnstats+norms") == saved("dots") + 9
+    for bad in ("dots_attn", "full+attn", "dots+attn+attn", "dots+flash"):
+        with pytest.raises(ValueError, match=f"remat '{re.escape(bad)}': must be one of"):
+            vg(bad)
     l1, g1 = vg("none")
-    for remat in ("full", "dots", "dots_inputs", "dots_attn"):
+    for remat in ("full", "dots", "dots_inputs", "dots+attn", "dots+lnstats", "dots+attn+lnstats+norms"):
         l2, g2 = vg(remat)
         np.testing.assert_allclose(l1, l2, rtol=1e-6)
         for a, b in zip(jax.tree_util.tree_leaves(g1), jax.tree_util.tree_leaves(g2), strict=True):
@@ -109,13 +123,13 @@ def test_remat_same_values_and_grads(setup):
 
 
 def test_dots_attn_keeps_the_attention_forward_for_the_backward():
-    """The "dots_attn" policy saves the results of a primitive named like jax's cuDNN attention forward,
+    """The "dots+attn" policy saves the results of a primitive named like jax's cuDNN attention forward,
     traced (as jax's is) inside a custom VJP's forward, so the backward does not run it again; "dots"
     runs it twice. A stand-in primitive, since cuDNN does not exist on a CPU; jax's own names are checked."""
     from jax._src.cudnn import fused_attention_stablehlo as cudnn_attention
     from jax.extend.core import Primitive
 
-    from wam_jax.models.video_dit import CUDNN_ATTENTION_FWD, dots_and_attention_saveable
+    from wam_jax.models.remat import CUDNN_ATTENTION_FWD, block_policy
 
     for prim in (cudnn_attention._dot_product_attention_fwd_p, cudnn_attention._dot_product_attention_fwd_p_wrapper):
         assert prim.name.startswith(CUDNN_ATTENTION_FWD), f"jax renamed its cuDNN attention forward: {prim.name}"
@@ -137,8 +151,8 @@ def test_dots_attn_keeps_the_attention_forward_for_the_backward():
         f = jax.checkpoint(lambda q: jnp.sin(attn(jnp.cos(q))).sum(), policy=policy)
         return str(jax.make_jaxpr(jax.grad(f))(jnp.ones((3, 4)))).count(fake.name)
 
-    assert count(dots_and_attention_saveable) == 1
-    assert count(jax.checkpoint_policies.dots_with_no_batch_dims_saveable) == 2
+    assert count(block_policy("dots+attn")) == count(block_policy("dots+attn+lnstats")) == 1
+    assert count(block_policy("dots")) == count(block_policy("dots+norms")) == 2
 
 
 def test_unrolled_block_scan_same_numbers(setup):

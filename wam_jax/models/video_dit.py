@@ -18,7 +18,7 @@ Numerics: params fp32; the residual stream (unless ``cfg.residual_dtype="compute
 the final layer run in fp32; the big matmuls and attention run in ``dtype`` (bf16 on GPU).
 
 Blocks are one ``nn.scan`` over stacked params (leading logical axis ``layers``), optionally rematerialised
-("full" | "dots" | "dots_inputs" | "dots_attn", see ``REMAT_POLICIES``); ``stop_after_block=k`` scans only over the first k + 1 slices, so later blocks are not
+(``remat``: "full", "dots", "dots+attn", ..., see :mod:`wam_jax.models.remat`); ``stop_after_block=k`` scans only over the first k + 1 slices, so later blocks are not
 computed (nor differentiated). ``cfg.scan_unroll`` unrolls the scan (serving sets it to the blocks run: a
 straight-line program without a per-block device loop; the params keep the stacked layout).
 """
@@ -33,39 +33,31 @@ import jax.numpy as jnp
 from jax.ad_checkpoint import checkpoint_name
 
 from wam_jax.configs import VideoDiTConfig
+from wam_jax.models.remat import LN_STATS, MATMUL_INPUT, block_policy, parse_remat
 from wam_jax.nn.attention import attention, resolve_attention_impl
 from wam_jax.nn.axes import Dense
 from wam_jax.nn.embeddings import timestep_sinusoid
-from wam_jax.nn.norms import RMSNorm, layer_norm
+from wam_jax.nn.norms import RMSNorm
 from wam_jax.nn.rope import apply_rope_rotate_half, cosmos_rope_angles
 
 LN_EPS = 1e-6
-# What a block keeps for its backward: "none" everything, "full" only its input (all recomputed), "dots" the
-# matmul outputs (the fp32 norm / modulation / gate chain is recomputed), "dots_inputs" the matmul outputs
-# and the three bf16 modulated-norm matmul inputs (3 x L x D more per block; no norm recompute),
-# "dots_attn" the matmul outputs and the cuDNN attention forward's results (the two attention outputs,
-# 2 x L x D bf16 per block, and their softmax statistics), so the backward does not run the attention
-# forward again (with XLA attention, e.g. on a CPU, it is "dots").
-REMAT_POLICIES = ("none", "full", "dots", "dots_inputs", "dots_attn")
-# jax's cuDNN attention forward primitives ("dot_product_attention_fwd" and its "_wrapper"); the
-# test suite checks that jax still names them so
-CUDNN_ATTENTION_FWD = "dot_product_attention_fwd"
 RESIDUAL_DTYPES = ("float32", "compute")  # VideoDiTConfig.residual_dtype: fp32, or the compute dtype
-MATMUL_INPUT = "video_block_matmul_input"  # checkpoint_name of the modulated norms saved by "dots_inputs"
 
 
-def dots_and_attention_saveable(prim, *avals, **params) -> bool:
-    """Remat policy of "dots_attn": ``dots_with_no_batch_dims_saveable`` plus every result of jax's
-    cuDNN attention forward (its custom VJP's forward is traced inside the checkpoint, so the policy
-    sees that primitive and its saved results stand in for the recompute)."""
-    return (jax.checkpoint_policies.dots_with_no_batch_dims_saveable(prim, *avals, **params)
-            or prim.name.startswith(CUDNN_ATTENTION_FWD))
+def _layer_norm(x: jax.Array) -> jax.Array:
+    """``layer_norm(x, LN_EPS)`` (same numbers) with its mean and variance named ``LN_STATS``, so the
+    "dots+lnstats" remat spec can keep them for the backward (the variance, not 1/std: rsqrt's VJP
+    reads its own output, which a named copy would not stand in for)."""
+    x = x.astype(jnp.float32)
+    mean = checkpoint_name(jnp.mean(x, axis=-1, keepdims=True), LN_STATS)
+    var = checkpoint_name(jnp.mean(jnp.square(x - mean), axis=-1, keepdims=True), LN_STATS)
+    return (x - mean) * jax.lax.rsqrt(var + LN_EPS)
 
 
 def _modulate(x: jax.Array, shift: jax.Array, scale: jax.Array, t: int) -> jax.Array:
     """LN(x) * (1 + scale) + shift with per-frame (B, T, D) modulation on tokens (B, T*S, D); fp32."""
     b, n, d = x.shape
-    xn = layer_norm(x, LN_EPS).reshape(b, t, n // t, d)
+    xn = _layer_norm(x).reshape(b, t, n // t, d)
     return (xn * (1.0 + scale[:, :, None]) + shift[:, :, None]).reshape(b, n, d)
 
 
@@ -239,19 +231,8 @@ class BlockStack(nn.Module):
         ``length``) or None."""
         if self.precompute not in PRECOMPUTE_MODES:
             raise ValueError(f"BlockStack precompute must be one of {PRECOMPUTE_MODES}, got {self.precompute!r}")
-        block = Block
-        if self.remat == "full":
-            block = nn.remat(Block, prevent_cse=False, policy=jax.checkpoint_policies.nothing_saveable)
-        elif self.remat == "dots":
-            block = nn.remat(Block, prevent_cse=False,
-                             policy=jax.checkpoint_policies.dots_with_no_batch_dims_saveable)
-        elif self.remat == "dots_inputs":
-            policy = jax.checkpoint_policies.save_from_both_policies(
-                jax.checkpoint_policies.dots_with_no_batch_dims_saveable,
-                jax.checkpoint_policies.save_only_these_names(MATMUL_INPUT))
-            block = nn.remat(Block, prevent_cse=False, policy=policy)
-        elif self.remat == "dots_attn":
-            block = nn.remat(Block, prevent_cse=False, policy=dots_and_attention_saveable)
+        policy = block_policy(self.remat)
+        block = Block if policy is None else nn.remat(Block, prevent_cse=False, policy=policy)
         scanned = nn.scan(
             block,
             variable_axes={"params": 0},
@@ -288,7 +269,8 @@ class VideoDiT(nn.Module):
     Attributes:
       cfg: the network config (``cosmos2b`` preset = the released 2B).
       dtype: compute dtype of matmuls/attention (params stay fp32).
-      remat: "none" | "full" | "dots" | "dots_inputs" | "dots_attn" rematerialisation of each block (REMAT_POLICIES).
+      remat: rematerialisation spec of each block, e.g. "none", "full", "dots", "dots+attn"
+        (:mod:`wam_jax.models.remat`).
     """
 
     cfg: VideoDiTConfig
@@ -337,8 +319,7 @@ class VideoDiT(nn.Module):
         cfg, dt = self.cfg, self.dtype
         if project_text_only:
             return self._text_context(text_emb)
-        if self.remat not in REMAT_POLICIES:
-            raise ValueError(f"VideoDiT remat must be one of {REMAT_POLICIES}, got {self.remat!r}")
+        parse_remat(self.remat)  # a bad spec fails here, naming the grammar
         if cfg.scan_unroll < 1:
             raise ValueError(f"video.scan_unroll must be >= 1 (1 = rolled block loop), got {cfg.scan_unroll}")
         if cfg.residual_dtype not in RESIDUAL_DTYPES:

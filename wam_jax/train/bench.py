@@ -78,7 +78,7 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
     next is dispatched (up to session 17 the reported step time), so ``sync_overhead_s`` is the host
     time per step that the device sat idle.
     ``trace_dir``: also trace two steps of each point (``wam_jax.trace_summary``) into
-    ``trace_dir/NAME`` (NAME = ``REMAT_BATCH[_RESIDUAL][_oN]``, N = the point's index when it has compiler
+    ``trace_dir/NAME`` (NAME = ``REMAT_BATCH[_RESIDUAL][_oN]``, "+" in REMAT spelt "-"; N = the point's index when it has compiler
     options) and add the summary (busiest ops, idle gaps) as ``result["profile"]``.
     ``param_prng_impl``: see :meth:`Trainer.init` (e.g. ``"unsafe_rbg"``: other init numbers, a much
     init compile on a CPU; the step's program and its RNG are unchanged); ``params_on``: "host" draws
@@ -111,7 +111,8 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
         video = cfg.model.video if residual is None else dataclasses.replace(cfg.model.video, residual_dtype=residual)
         pcfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, remat=remat),
                                    model=dataclasses.replace(cfg.model, video=video))
-        name = f"{remat}_{b}" + ("" if residual is None else f"_{residual}") + (f"_o{index}" if options else "")
+        name = (f"{remat.replace('+', '-')}_{b}" + ("" if residual is None else f"_{residual}")
+                + (f"_o{index}" if options else ""))  # a file name: "dots+attn" -> "dots-attn"
         try:
             tr = Trainer(pcfg, stage, mesh, _table_spec(pcfg))
             if state is None:

@@ -23,6 +23,7 @@ import dataclasses
 from typing import Any
 
 from wam_jax.configs import Config, ModelConfig
+from wam_jax.models.remat import parse_remat
 
 # Dense bf16 tensor-core peaks (FLOP/s) by device_kind substring, vendor datasheets (no sparsity).
 PEAK_BF16 = (
@@ -266,14 +267,18 @@ def activation_bytes_per_device(cfg: Config, stage: int, per_device_batch: int, 
                           + L * mlp * cb * 2)             # MLP hidden pre/post GELU
     dots = b * (L * 3 * D + L * D * 3 + L * mlp + L * D) * cb  # matmul outputs saved under "dots"
     saved_inputs = n_blocks * b * L * D * 4
-    if remat == "full":
+    base, extras = parse_remat(remat)
+    if base == "full":
         blocks = saved_inputs + block_internal
-    elif remat == "dots":
-        blocks = saved_inputs + n_blocks * dots + block_internal
-    elif remat == "dots_inputs":  # + the three bf16 modulated norms fed to the matmuls
-        blocks = saved_inputs + n_blocks * (dots + b * 3 * L * D * cb) + block_internal
-    elif remat == "dots_attn":  # + the two attention outputs (bf16) and their softmax statistics (fp32)
-        blocks = saved_inputs + n_blocks * (dots + b * (2 * L * D * cb + 2 * heads * L * 4)) + block_internal
+    elif base == "dots":
+        kept = dots
+        if "norms" in extras:  # the three bf16 modulated norms fed to the matmuls
+            kept += b * 3 * L * D * cb
+        if "attn" in extras:  # the two attention outputs (bf16) and their softmax statistics (fp32)
+            kept += b * (2 * L * D * cb + 2 * heads * L * 4)
+        if "lnstats" in extras:  # the three LayerNorms' mean and variance (fp32)
+            kept += b * 6 * L * 4
+        blocks = saved_inputs + n_blocks * kept + block_internal
     else:
         blocks = n_blocks * (block_internal + b * L * D * 4)
     text = b * N * (v.text_embed_dim * cb + v.crossattn_dim * cb * 2) * (2 if stage >= 2 else 1)
