@@ -45,8 +45,9 @@ class BenchArgs:
     exec_steps: int = 8  # control steps executed per policy query
     micro_batch: int = 0  # envs per policy call inside the rollout (0 = all envs)
     # Policy.host_transfer modes timed for Policy.infer, alternating in rounds (the first is the policy's
-    # mode for every other measurement)
-    host_transfers: tuple[str, ...] = ("device", "pinned_host")
+    # mode for every other measurement; each mode is one more full-size compile, ~80 s on an H200).
+    # "pinned_host" measured the same as "device" in session 21 and is left out by default.
+    host_transfers: tuple[str, ...] = ("device", "pinned_out")
     rounds: int = 2
     profile_host: bool = True  # cProfile one more round of Policy.infer (first mode): the host's share
     out: str = "runs/bench_policy.json"
@@ -269,6 +270,8 @@ def transfer_bench(image_shape: tuple[int, ...], state_dim: int, horizon: int, a
         "packed_put/pinned_out+asarray": lambda: (f_pinned_out(jax.device_put(layout.pack({**host, "rng": key}))),
                                                   False),
         "pinned_in+out/asarray": lambda: (f_pinned(jax.device_put(layout.pack({**host, "rng": key}), pinned)), False),
+        # Policy(host_transfer="pinned_out"): the numpy request into the call, the result in pinned memory
+        "packed_numpy_arg/pinned_out+asarray": lambda: (f_pinned_out(layout.pack({**host, "rng": key})), False),
     }
     out = {}
     for name, call in variants.items():

@@ -31,6 +31,10 @@ def test_bench_infer_quick_runs_and_its_layouts_agree(tmp_path, repo_root):
     assert r["jax"]["time_cond_max_abs_diff"] < 1e-4
     assert r["jax"]["policy_layout_max_abs_diff"] < 1e-4
     assert r["policy"]["infer"]["median_ms"] > 0
+    # Policy.infer timed in each default host-transfer mode, and the transfer rows of the trivial program
+    assert {m: v["median_ms"] > 0 for m, v in r["policy"]["infer_by_host_transfer"].items()} == {
+        "device": True, "pinned_out": True}
+    assert r["policy"]["transfer"]["packed_numpy_arg/pinned_out+asarray"]["median_ms"] > 0
     assert "n/a" in r["goal"] and "goal >= 100 Hz" in stdout  # the goal is never claimed off its card
 
 

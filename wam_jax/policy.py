@@ -108,8 +108,12 @@ def request_layout(image_shape: tuple[int, ...], state_dim: int, batch: int) -> 
 #   "device": the call copies the request to device memory; the result is fetched from device memory
 #     afterwards (two PJRT transfers around the program, each with its fixed staging / event cost);
 #   "pinned_host": the request is put in pinned (page-locked) host memory first, the program copies it
-#     to the device itself and writes its result back to pinned host memory (both copies inside it).
-HOST_TRANSFERS = ("device", "pinned_host")
+#     to the device itself and writes its result back to pinned host memory (both copies inside it);
+#   "pinned_out": the request as in "device" (the numpy buffer into the call), the result written by
+#     the program to pinned host memory. Session 21 (H200): "pinned_host" saved 0.50 ms of the result
+#     fetch (d2h 0.55 -> 0.05 ms) and paid 0.52 ms more for its request's device_put (pack 0.07 -> 0.59
+#     ms); this mode keeps the saving without the cost (not yet run on a GPU).
+HOST_TRANSFERS = ("device", "pinned_host", "pinned_out")
 
 
 def _sample_packed(model_cfg, layout: PackedLayout, to_device, params: dict, packed: jax.Array) -> jax.Array:
@@ -132,6 +136,8 @@ def host_transfer_shardings(host_transfer: str, device=None):
         return None, None, None
     d = device or jax.devices()[0]
     host = jax.sharding.SingleDeviceSharding(d, memory_kind="pinned_host")
+    if host_transfer == "pinned_out":
+        return None, None, host
     return host, jax.sharding.SingleDeviceSharding(d, memory_kind="device"), host
 
 
@@ -174,8 +180,9 @@ class Policy:
       model_cfg: the ModelConfig that ``params["model"]`` belongs to (default ``cfg.model``;
         :meth:`create` passes the cached-text config).
       host_transfer: where a call's request and result live (``HOST_TRANSFERS``; see there): "device"
-        (copied around the program) or "pinned_host" (copied by the program). The same numbers; only the
-        fixed cost per call differs. May be changed between calls (each mode compiles once).
+        (copied around the program), "pinned_host" (copied by the program) or "pinned_out" (only the
+        result copied by the program). The same numbers; only the fixed cost per call differs. May be
+        changed between calls (each mode compiles once).
     """
 
     def __init__(self, cfg: Config, params: dict, prompts: Sequence[str], *, embodiment_id: int = 0,
@@ -437,8 +444,8 @@ class Policy:
         into one buffer (``request_layout``; with ``host_transfer="pinned_host"`` also its copy into
         pinned host memory); ``compute_ms`` the jitted call until its result is ready
         (the request's copy, the dispatch and the program); ``d2h_ms`` the result to host numpy (its copy
-        is started as soon as the result exists; with ``host_transfer="pinned_host"`` the program wrote
-        it to host memory already).
+        is started as soon as the result exists; with ``host_transfer`` "pinned_host" or "pinned_out"
+        the program wrote it to host memory already).
         """
         n = len(items)
         b = bucket_size(n, self.max_batch)
@@ -608,8 +615,8 @@ def load_policy(checkpoint_dir: str, *, embodiment: str | None = None, max_batch
       step: checkpoint step (default: the latest).
       vae_conv_impl, motion_attention: kernel choices, see :meth:`Policy.create` (default: "gemm" and
         "xla" on accelerators, the checkpoint config's on CPU).
-      host_transfer: see :class:`Policy` ("pinned_host" is experimental: not yet run on a GPU in its
-        current form, BENCHMARKS.md).
+      host_transfer: see :class:`Policy` ("pinned_host" ran on an H200 in session 21 at the speed of
+        "device"; "pinned_out" has not run on a GPU yet, BENCHMARKS.md).
     """
     from pathlib import Path
 

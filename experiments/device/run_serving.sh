@@ -1,8 +1,9 @@
 #!/bin/bash
 # One GPU call (carry [".whl_min"], timeout 600, an H100 for the goals): Policy.infer and the WebSocket
 # round trip (bench_policy) with each Policy.host_transfer mode in alternating rounds ("device": copies
-# around the program; "pinned_host": the request and result in pinned host memory, copied by the program)
-# plus the trivial-program transfer variants, then chunk_policy alone (bench_infer, its own process).
+# around the program; "pinned_out": the result written to pinned host memory by the program; add
+# "--run.host-transfers device pinned_host pinned_out" for all three) plus the trivial-program transfer
+# variants, then chunk_policy alone (bench_infer, its own process).
 # FLAG_SETS adds XLA flag sets for chunk_policy, e.g. "cublas=--xla_gpu_enable_triton_gemm=false".
 # FLAG_S: seconds per flag set (compile + 35 calls); 100 s ran out on an H200 in session 21.
 python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl_min/*.whl 2>&1 | grep -v "already exists"

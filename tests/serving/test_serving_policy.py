@@ -170,14 +170,21 @@ def test_infer_is_sample_fn_on_one_packed_transfer(policy):
 
     # host_transfer="pinned_host": the request in pinned host memory, both copies inside the program;
     # the same chunk for the same call key, the result handed back in host memory
-    policy.host_transfer = "pinned_host"
-    try:
-        policy._calls -= 1  # replay the call above: the same key [seed, call count]
-        pinned = policy.infer(obs)["actions"]
-    finally:
-        policy.host_transfer = "device"
-    np.testing.assert_array_equal(pinned, got)
+    # "pinned_out": the numpy request into the call as in "device", only the result in pinned host memory
+    for mode in ("pinned_host", "pinned_out"):
+        policy.host_transfer = mode
+        try:
+            policy._calls -= 1  # replay the call above: the same key [seed, call count]
+            pinned = policy.infer(obs)["actions"]
+        finally:
+            policy.host_transfer = "device"
+        np.testing.assert_array_equal(pinned, got, err_msg=mode)
     layout = wam_policy.request_layout(policy.image_shape, policy.state_dim, 1)
+    assert wam_policy.host_transfer_shardings("pinned_out")[:2] == (None, None)  # the request as "device"
+    out = wam_policy._jitted_sample_packed(policy.model_cfg, layout, "pinned_out")(
+        policy.params, layout.pack({**one, "rng": key}))
+    assert out.sharding.memory_kind == "pinned_host"
+    np.testing.assert_array_equal(np.asarray(out)[0], got)
     request, _, _ = wam_policy.host_transfer_shardings("pinned_host")
     buf = jax.device_put(layout.pack({**one, "rng": key}), request)  # as run_batch places it
     out = wam_policy._jitted_sample_packed(policy.model_cfg, layout, "pinned_host")(policy.params, buf)

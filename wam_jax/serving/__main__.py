@@ -31,7 +31,7 @@ class ServeArgs:
     # attention; default: "gemm" and "xla" on accelerators, the checkpoint config's on CPU
     vae_conv_impl: str = ""
     motion_attention: str = ""
-    # where a call's request and result live: "device" or "pinned_host" (experimental; Policy.host_transfer)
+    # where a call's request and result live: "device", "pinned_host" or "pinned_out" (Policy.host_transfer)
     host_transfer: str = "device"
 
 
