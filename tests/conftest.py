@@ -59,7 +59,7 @@ def repo_root() -> Path:
 # and each would compile its module fixtures again.
 SHARED_FOLDERS = ("data", "serving")
 # The longest groups go first, so that neither worker is left running one at the end (CI, 2 cores: the
-# training-system file alone takes ~7 minutes).
+# training-system file alone takes ~6 minutes: session 21, 120 + 99 + 86 s of calls and 62 s of setup).
 FIRST = ("train/test_train_system.py", "data", "envs/test_envs_warp.py", "test_benchmarks.py",
          "envs/test_envs_mjx.py", "serving")
 
