@@ -81,7 +81,7 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
     ``trace_dir/NAME`` (NAME = ``REMAT_BATCH[_RESIDUAL][_oN]``, "+" in REMAT spelt "-"; N = the point's index when it has compiler
     options) and add the summary (busiest ops, idle gaps) as ``result["profile"]``.
     ``param_prng_impl``: see :meth:`Trainer.init` (e.g. ``"unsafe_rbg"``: other init numbers, a much
-    init compile on a CPU; the step's program and its RNG are unchanged); ``params_on``: "host" draws
+    shorter init compile on a CPU; the step's program and its RNG are unchanged); ``params_on``: "host" draws
     the params with the CPU backend and copies them over (:meth:`Trainer.init`: at full size minutes
     less of device time than "device"). ``autotune_cache_dir``: XLA's per-fusion autotune cache
     (``xla_gpu_per_fusion_autotune_cache_dir``) for every point's compile, so a point reuses the GEMM and
