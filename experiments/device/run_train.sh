@@ -18,7 +18,7 @@ print('preflight cudnn grad ok', g.shape, g.dtype)" || exit 1
 # 1. the baseline;
 # 2. "dots+attn+lnstats": also keeps the cuDNN attention forward's results (session 21's trace ran the
 #    attention forward twice per block, 35.6 ms per step of fprop kernels, half of them recomputes) and
-#    the LayerNorms' mean and variance (the backward's norm recompute then has no reductions, ~6 MB);
+#    the LayerNorms' mean and variance (the backward's norm recompute then has no reductions; ~21 MB);
 # 3. the same with XLA's dynamic-slice fusion (per-point compile option: 32.6 ms per step of memcpy128
 #    in the scans' command buffers, the slices of stacked saved activations and weight gradients that
 #    the cuBLAS custom calls cannot read or write in place).
