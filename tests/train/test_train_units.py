@@ -319,3 +319,17 @@ def test_full_size_train_step_traces(stage, residual):
     same = jax.tree.map(lambda a, b: (a.shape, a.dtype) == (b.shape, b.dtype), state, new_state)
     assert all(jax.tree.leaves(same))
     assert m["loss"].shape == () and m["loss"].dtype == jnp.float32
+
+
+def test_bench_sweep_without_the_autotune_cache_option_says_so_and_runs(tmp_path, monkeypatch):
+    """An XLA that does not know the autotune-cache option: the sweep notes it in its errors (the
+    option changes compile time only) and times the point without it; nothing else is dropped."""
+    from wam_jax.train import bench
+
+    monkeypatch.setattr(bench, "AUTOTUNE_CACHE_OPTION", "xla_gpu_no_such_autotune_cache_dir")
+    results, errors = bench.bench_sweep(configs.tiny(), 2, [("dots", 1)], devices=jax.devices()[:1], steps=1,
+                                        warmup=0, autotune_cache_dir=str(tmp_path), params_on="host")
+    (err,) = errors
+    assert "autotune cache" in err and "not used" in err and "xla_gpu_no_such_autotune_cache_dir" in err
+    (r,) = results
+    assert r["autotune_cache_dir"] is None and r["init_params_on"] == "host" and np.isfinite(r["loss"])
