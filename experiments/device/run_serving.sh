@@ -8,6 +8,11 @@
 # FLAG_S: seconds per flag set (compile + 35 calls); 100 s ran out on an H200 in session 21.
 python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl_min/*.whl 2>&1 | grep -v "already exists"
 export PYTHONPATH=/tmp/site PYTHONUNBUFFERED=1
+# jax's persistent compilation cache, shared by the processes below (and by XLA's per-fusion autotune
+# cache, which jax turns on with it): bench_infer's chunk_policy process can reuse what bench_policy
+# compiled and autotuned (session 21: its 100 s went to compiling). Their "compile s" then reads low.
+# JAX_CACHE=off compiles every program from scratch.
+if [ "${JAX_CACHE:-/tmp/jax_cache}" != off ]; then export JAX_COMPILATION_CACHE_DIR=${JAX_CACHE:-/tmp/jax_cache}; fi
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > $OUT/gpu.txt
 timeout ${POLICY_S:-300} python3 -m experiments.bench_policy --config cosmos2b --run.iters 50 --run.warmup 5 \
   --run.max-batch ${MAX_BATCH:-1} --run.out $OUT/bench_policy.json 2>&1 | tee $OUT/bench_policy.log | tail -18
