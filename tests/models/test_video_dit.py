@@ -99,7 +99,7 @@ def test_remat_same_values_and_grads(setup):
         return len(buf.getvalue().splitlines())
 
     # "dots+norms" keeps the three modulated norms of the (scanned) block on top of what "dots" keeps,
-    # "dots+lnstats" the three LayerNorms' mean and 1/std
+    # "dots+lnstats" the three LayerNorms' mean and variance
     assert saved("dots_inputs") == saved("dots+norms") == saved("dots") + 3 and saved("full") < saved("dots")
     assert saved("dots+lnstats") == saved("dots") + 6
 
