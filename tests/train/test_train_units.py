@@ -297,8 +297,9 @@ def test_init_from_checkpoint_skips_random_init_and_seeds_ema_with_loaded_params
         dst.init_from(str(tmp_path / "missing"), jax.random.PRNGKey(1))
 
 
-@pytest.mark.parametrize("stage,residual", [(1, "float32"), (2, "float32"), (2, "compute")])
-def test_full_size_train_step_traces(stage, residual):
+@pytest.mark.parametrize("stage,residual,remat", [(1, "float32", "full"), (2, "float32", "full"),
+                                                  (2, "compute", "full"), (2, "float32", "dots+attn+lnstats")])
+def test_full_size_train_step_traces(stage, residual, remat):
     """The cosmos2b train step (abstract state and batch, nothing allocated) traces end to end: the next
     state has the input state's shapes and dtypes (the step donates it), the metrics are scalars."""
     import dataclasses
@@ -309,6 +310,7 @@ def test_full_size_train_step_traces(stage, residual):
     cfg = configs.cosmos2b()
     video = dataclasses.replace(cfg.model.video, residual_dtype=residual)
     cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, video=video),
+                              train=dataclasses.replace(cfg.train, remat=remat),
                               mesh=dataclasses.replace(cfg.mesh, data=1, fsdp=-1, tensor=1))
     mesh = sharding.make_mesh(cfg.mesh, jax.devices()[:1])
     tr = Trainer(cfg, stage, mesh, table_spec(cfg, 1))
