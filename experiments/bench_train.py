@@ -162,11 +162,25 @@ def main(argv=None) -> dict:
             jax.random.key(0, impl=args.init_prng)
         except ValueError as e:
             raise SystemExit(f"--run.init-prng {args.init_prng!r}: {e} (or 'threefry', the training init)") from None
+    def write_out(out: dict) -> None:
+        if args.out:
+            os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+            with open(args.out, "w") as fh:
+                json.dump(out, fh, indent=2)
+
+    done: list[dict] = []
+
+    def on_point(r: dict) -> None:  # each point as it ends: a run killed later (device time limit) keeps it
+        _print_point(r)
+        done.append(r)
+        write_out({"results": done, "errors": [], "complete": False, "config": cfg.name,
+                   "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())})
+
     if args.sweep:
         results, errors = bench.bench_sweep(
             cfg, args.stage, parse_sweep(args.sweep), devices=jax.devices()[:1], steps=args.steps,
             warmup=args.warmup, vae_flops=vae_flops, trace_dir=args.trace_dir or None,
-            on_result=_print_point, param_prng_impl=None if args.init_prng == "threefry" else args.init_prng,
+            on_result=on_point, param_prng_impl=None if args.init_prng == "threefry" else args.init_prng,
             params_on=args.init_on, autotune_cache_dir=args.autotune_cache_dir or None)
     i = 0
     while i < len(tried):
@@ -230,12 +244,9 @@ def main(argv=None) -> dict:
         if top["mfu"] == top["mfu"]:
             print(f"MFU goal {goal:.0%}: {'met' if top['mfu'] >= goal else 'MISSED'} (best point "
                   f"{top.get('point_name', top['per_device_batch'])}: {top['mfu']:.1%})")
-    out = {"results": results, "errors": errors, "profile": prof, "config": cfg.name,
+    out = {"results": results, "errors": errors, "profile": prof, "complete": True, "config": cfg.name,
            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
-    if args.out:
-        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-        with open(args.out, "w") as fh:
-            json.dump(out, fh, indent=2)
+    write_out(out)
     return out
 
 

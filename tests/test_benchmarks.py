@@ -65,12 +65,35 @@ def test_bench_train_refuses_an_unknown_init_prng():
         main(["--config", "tiny", "--run.sweep", "dots:2", "--run.init-on", "gpu"])
 
 
+def test_bench_train_writes_each_sweep_point_as_it_ends(tmp_path, monkeypatch):
+    """A sweep killed after its first point (the device call's time limit) still leaves that point in
+    --run.out, marked incomplete."""
+    from experiments.bench_train import main
+    from wam_jax.train import bench
+
+    point = {"device_kind": "cpu", "stage": 2, "per_device_batch": 2, "remat": "dots", "step_time_s": 1.0,
+             "samples_per_s": 2.0, "tokens_per_s": 1.0, "achieved_tflops_per_device": 0.0, "mfu": float("nan"),
+             "device_peak_gib": [0.0], "device_capacity_gib": 0.0, "compile_s": 1.0, "point_name": "dots_2"}
+
+    def killed_after_one_point(*args, on_result, **kwargs):
+        on_result(point)
+        raise KeyboardInterrupt("the call's time limit")
+
+    monkeypatch.setattr(bench, "bench_sweep", killed_after_one_point)
+    out = tmp_path / "bench_train.json"
+    with pytest.raises(KeyboardInterrupt):
+        main(["--config", "tiny", "--run.sweep", "dots:2", "dots:4", "--run.out", str(out)])
+    r = json.loads(out.read_text())
+    assert r["complete"] is False and [p["point_name"] for p in r["results"]] == ["dots_2"]
+
+
 def test_bench_train_sweep_runs_and_counts_flops(tmp_path, repo_root):
     out = tmp_path / "bench_train.json"
     _run(repo_root, "experiments.bench_train", "--config", "tiny", "--run.out", str(out), "--run.sweep",
          "dots:2:compute@xla_cpu_enable_fast_math=false", "dots:2@xla_no_such_option=true", "--run.steps", "2",
          "--run.warmup", "1", "--run.no-profile-vae", "--run.autotune-cache-dir", str(tmp_path / "autotune"))
     r = json.loads(out.read_text())
+    assert r["complete"] is True
     # the point with an option XLA does not know fails alone, named, and does not take the state with it
     (err,) = r["errors"]
     assert "point dots_2_o1" in err and "xla_no_such_option" in err
