@@ -155,8 +155,10 @@ def main(argv=None) -> dict:
     vae_flops = metrics.vae_encode_flops(cfg.model) if args.count_vae_flops else None
     results, errors = [], []
     tried = [] if args.sweep else list(args.batches)
-    if args.sweep and args.init_on not in ("host", "device"):
-        raise SystemExit(f"--run.init-on {args.init_on!r}: must be 'host' or 'device'")
+    from wam_jax.train.loop import PARAMS_ON
+
+    if args.sweep and args.init_on not in PARAMS_ON:  # once, not at every sweep point's init
+        raise SystemExit(f"--run.init-on {args.init_on!r}: must be one of {PARAMS_ON}")
     if args.sweep and args.init_prng != "threefry":
         try:  # a bad name fails here, once, not at every sweep point's init
             jax.random.key(0, impl=args.init_prng)

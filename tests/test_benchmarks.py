@@ -61,7 +61,7 @@ def test_bench_train_refuses_an_unknown_init_prng():
 
     with pytest.raises(SystemExit, match="--run.init-prng 'nope'.*unsafe_rbg"):
         main(["--config", "tiny", "--run.sweep", "dots:2", "--run.init-prng", "nope"])
-    with pytest.raises(SystemExit, match="--run.init-on 'gpu': must be 'host' or 'device'"):
+    with pytest.raises(SystemExit, match="--run.init-on 'gpu': must be one of \\('device', 'host'\\)"):
         main(["--config", "tiny", "--run.sweep", "dots:2", "--run.init-on", "gpu"])
 
 

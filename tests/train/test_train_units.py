@@ -263,7 +263,7 @@ def test_init_with_params_drawn_on_the_host_equals_the_device_init():
             assert b.sharding.is_equivalent_to(sh, b.ndim)
         assert set(host.ema) == {"video", "motion"}
         np.testing.assert_array_equal(np.asarray(host.ema["video"]["kernel"]), np.asarray(host.params["video"]["kernel"]))
-    with pytest.raises(ValueError, match="params_on='gpu'.*'device' or 'host'"):
+    with pytest.raises(ValueError, match="params_on='gpu'.*must be one of \\('device', 'host'\\)"):
         tr.init(jax.random.PRNGKey(0), params_on="gpu")
 
 

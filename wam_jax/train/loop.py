@@ -42,6 +42,9 @@ from wam_jax.train import step as step_lib
 log = logging.getLogger(__name__)
 
 
+PARAMS_ON = ("device", "host")  # Trainer.init(params_on=): where the fresh params are drawn
+
+
 class NonFiniteError(RuntimeError):
     """Raised when a step's loss or gradient norm is NaN/inf; carries ``step`` and ``batch_index``."""
 
@@ -116,19 +119,13 @@ class Trainer:
         self.tx, self.schedules = optim.make_optimizer(cfg.train, stage_cfg, stage, dict.fromkeys(PARAM_KEYS))
         ema_groups = optim.trainable_groups(stage) if cfg.train.ema_decay > 0 else ()
 
-        def state_from(boxed, rng):
-            return state_lib.create(nn.unbox(boxed), self.tx, rng, ema_groups=ema_groups)
-
-        def init_state(rng, param_rng=None):
-            return state_from(init_variables(rng if param_rng is None else param_rng)["params"], rng)
+        self._init_params = lambda param_rng: nn.unbox(init_variables(param_rng)["params"])
+        self._state_from_params = lambda params, rng: state_lib.create(params, self.tx, rng, ema_groups=ema_groups)
 
         def init_both(rng):
             boxed = init_variables(rng)["params"]
-            return boxed, state_from(boxed, rng)
+            return boxed, self._state_from_params(nn.unbox(boxed), rng)
 
-        self._init_state = init_state
-        self._init_params = lambda param_rng: nn.unbox(init_variables(param_rng)["params"])
-        self._state_from_params = lambda params, rng: state_lib.create(params, self.tx, rng, ema_groups=ema_groups)
         boxed, abstract = jax.eval_shape(init_both, jax.random.PRNGKey(0))
         self.param_logical = boxed
         p_sh = sharding.param_shardings(boxed, mesh, min_bytes=cfg.mesh.min_shard_bytes)
@@ -161,18 +158,17 @@ class Trainer:
         19-21, not profiled), where a 2-core CPU draws the 10.7 GB of params in ~70 s (compile
         included). Single-process only (every process would copy the whole model).
         """
-        if params_on not in ("device", "host"):
-            raise ValueError(f"Trainer.init(params_on={params_on!r}): must be 'device' or 'host'")
-        impl_rng = None
-        if param_prng_impl is not None:
-            def impl_rng(rng):
-                seed = jax.random.bits(jax.random.fold_in(rng, 1), (), jnp.uint32)
-                return jax.random.key(seed, impl=param_prng_impl)
+        if params_on not in PARAMS_ON:
+            raise ValueError(f"Trainer.init(params_on={params_on!r}): must be one of {PARAMS_ON}")
+
+        def draw(rng):  # the params, from rng itself or from a key of param_prng_impl seeded from it
+            if param_prng_impl is None:
+                return self._init_params(rng)
+            seed = jax.random.bits(jax.random.fold_in(rng, 1), (), jnp.uint32)
+            return self._init_params(jax.random.key(seed, impl=param_prng_impl))
 
         if params_on == "device":
-            if impl_rng is None:
-                return jax.jit(self._init_state, out_shardings=self.state_shardings)(rng)
-            return jax.jit(lambda r: self._init_state(r, impl_rng(r)), out_shardings=self.state_shardings)(rng)
+            return jax.jit(lambda r: self._state_from_params(draw(r), r), out_shardings=self.state_shardings)(rng)
         if jax.process_count() > 1:
             raise ValueError(f"Trainer.init(params_on='host') is single-process; this job has "
                              f"{jax.process_count()} processes: use params_on='device'")
@@ -182,7 +178,6 @@ class Trainer:
             raise ValueError(f"Trainer.init(params_on='host') needs jax's CPU backend ({e}); include 'cpu' in "
                              "JAX_PLATFORMS (e.g. JAX_PLATFORMS=cuda,cpu) or use params_on='device'") from e
         host_rng = jax.device_put(rng, cpu)  # committed to the CPU: the draw below runs there
-        draw = self._init_params if impl_rng is None else (lambda r: self._init_params(impl_rng(r)))
         params = jax.device_put(jax.jit(draw)(host_rng), self.state_shardings.params)
         return jax.jit(self._state_from_params, out_shardings=self.state_shardings, donate_argnums=0)(params, rng)
 
