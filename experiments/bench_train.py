@@ -35,9 +35,10 @@ class BenchArgs:
     count_vae_flops: bool = True  # include the frozen VAE forward in model FLOPs (counted from its jaxpr)
     profile_vae: bool = True
     out: str = "runs/bench_train.json"
-    # "remat:batch[:residual][@OPTION=VALUE,...]" points timed with ONE initialised state (e.g. "full:28
-    # dots:12 dots:12:compute dots:12@xla_gpu_enable_dynamic_slice_fusion=true"; residual =
-    # video.residual_dtype for that point, default the config's; after "@": XLA debug options for that
+    # "remat:batch[:model][@OPTION=VALUE,...]" points timed with ONE initialised state (e.g. "full:28
+    # dots:12 dots:12:compute+fusedproj dots:12@xla_gpu_enable_dynamic_slice_fusion=true"; model = "+"-joined
+    # video-config tokens for that point (a video.residual_dtype, "fusedproj" = video.fused_projections),
+    # default the config's; after "@": XLA debug options for that
     # point's compile only); replaces the batches / auto_grow chain. Order them smallest-risk first: an
     # out-of-memory point may take the donated state with it and end the sweep.
     sweep: tuple[str, ...] = ()
@@ -59,10 +60,15 @@ def parse_args(argv):
     return parse_with_extra(BenchArgs, argv, default_preset="cosmos2b", description=__doc__, print_config=False)
 
 
+SWEEP_MODEL_TOKENS = {"fusedproj": ("fused_projections", True)}  # + RESIDUAL_DTYPES -> residual_dtype
+
+
 def parse_sweep(points) -> list[tuple]:
-    """("full:28", "dots:12:compute", "dots:12@xla_a=true,xla_b=2") -> [("full", 28, None), ("dots", 12,
-    "compute"), ("dots", 12, None, {"xla_a": True, "xla_b": 2})] (None = the config's
-    video.residual_dtype); raises naming the bad entry."""
+    """("full:28", "dots:12:compute+fusedproj", "dots:12@xla_a=true,xla_b=2") -> [("full", 28, None),
+    ("dots", 12, {"residual_dtype": "compute", "fused_projections": True}), ("dots", 12, None, {"xla_a":
+    True, "xla_b": 2})]: (remat, batch, video-config overrides or None, XLA options). The third field
+    takes "+"-joined model tokens: a residual dtype (video.residual_dtype) and/or "fusedproj"
+    (video.fused_projections). Raises naming the bad entry."""
     from wam_jax.models.remat import REMAT_POLICIES, parse_remat
     from wam_jax.models.video_dit import RESIDUAL_DTYPES
 
@@ -73,21 +79,34 @@ def parse_sweep(points) -> list[tuple]:
             return False
         return True
 
+    def model_overrides(field: str | None) -> dict | None:
+        if field is None:
+            return None
+        out = {}
+        for tok in field.split("+"):
+            key, value = ("residual_dtype", tok) if tok in RESIDUAL_DTYPES else SWEEP_MODEL_TOKENS.get(tok, (None, None))
+            if key is None or key in out:
+                return {"bad": tok}
+            out[key] = value
+        return out
+
     out = []
     for p in points:
         spec, _, opts = str(p).partition("@")
         parts = spec.split(":")
         remat, b = parts[0], parts[1] if len(parts) > 1 else ""
-        residual = parts[2] if len(parts) > 2 else None
+        video = model_overrides(parts[2] if len(parts) > 2 else None)
         if (len(parts) not in (2, 3) or not valid_remat(remat) or not b.isdigit() or int(b) < 1
-                or residual not in (None, *RESIDUAL_DTYPES)):
-            raise ValueError(f"--run.sweep entry {p!r} must be REMAT:BATCH[:RESIDUAL][@OPTION=VALUE,...] with REMAT "
+                or (video is not None and "bad" in video)):
+            raise ValueError(f"--run.sweep entry {p!r} must be REMAT:BATCH[:MODEL][@OPTION=VALUE,...] with REMAT "
                              f"a remat spec such as {REMAT_POLICIES} (wam_jax.models.remat), BATCH a positive "
-                             f"integer and RESIDUAL in {RESIDUAL_DTYPES}, e.g. full:28, dots+attn:32 or dots:12:compute")
+                             f"integer and MODEL '+'-joined tokens, at most one of {RESIDUAL_DTYPES} "
+                             f"(video.residual_dtype) and {tuple(SWEEP_MODEL_TOKENS)}, e.g. full:28, "
+                             "dots+attn:32 or dots:12:compute+fusedproj")
         if not opts:
             if "@" in str(p):
                 raise ValueError(f"--run.sweep entry {p!r}: nothing after '@' (give OPTION=VALUE[,...] or drop the '@')")
-            out.append((remat, int(b), residual))
+            out.append((remat, int(b), video))
             continue
         options = {}
         for kv in opts.split(","):
@@ -96,7 +115,7 @@ def parse_sweep(points) -> list[tuple]:
                 raise ValueError(f"--run.sweep entry {p!r}: compiler option {kv!r} must be xla_NAME=VALUE, e.g. "
                                  "xla_gpu_enable_dynamic_slice_fusion=true")
             options[k] = _option_value(v)
-        out.append((remat, int(b), residual, options))
+        out.append((remat, int(b), video, options))
     return out
 
 
@@ -116,6 +135,7 @@ def _fmt_row(r: dict) -> str:
     mfu = r.get("mfu", float("nan"))
     residual = r.get("residual_dtype", "float32")
     remat = r["remat"] + ("" if residual == "float32" else f" + {residual} residual")
+    remat += " + fused projections" if r.get("fused_projections") else ""
     remat += "".join(f" + {k}={v}" for k, v in (r.get("compiler_options") or {}).items())
     sync_ms = r.get("step_time_sync_s", float("nan")) * 1e3
     return (f"| {r['device_kind']} | {r['stage']} | {r['per_device_batch']} | {remat} | "

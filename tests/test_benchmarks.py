@@ -41,15 +41,17 @@ def test_bench_infer_quick_runs_and_its_layouts_agree(tmp_path, repo_root):
 def test_bench_train_sweep_points_parse_and_bad_ones_are_named():
     from experiments.bench_train import parse_sweep
 
-    assert parse_sweep(["full:28", "dots:12:compute", "dots+attn+lnstats:32"]) == [
-        ("full", 28, None), ("dots", 12, "compute"), ("dots+attn+lnstats", 32, None)]
+    assert parse_sweep(["full:28", "dots:12:compute", "dots+attn+lnstats:32", "dots:8:fusedproj+compute"]) == [
+        ("full", 28, None), ("dots", 12, {"residual_dtype": "compute"}), ("dots+attn+lnstats", 32, None),
+        ("dots", 8, {"fused_projections": True, "residual_dtype": "compute"})]
     for bad in ("dots", "dots:0", "flash:4", "dots:4:bf16", "dots:4:compute:x", "dots@xla_a=1", "dots+bad:4",
-                "full+attn:4"):
+                "full+attn:4", "dots:4:compute+float32", "dots:4:fusedproj+fusedproj", "dots:4:"):
         with pytest.raises(ValueError, match=f"entry '{re.escape(bad)}' must be REMAT:BATCH"):
             parse_sweep([bad])
     # per-point XLA options, typed as XLA wants them
     assert parse_sweep(["dots:4@xla_a=true,xla_b=2,xla_c=0.5,xla_d=x"]) == [
         ("dots", 4, None, {"xla_a": True, "xla_b": 2, "xla_c": 0.5, "xla_d": "x"})]
+    assert parse_sweep(["dots:4:fusedproj@xla_a=1"]) == [("dots", 4, {"fused_projections": True}, {"xla_a": 1})]
     for bad, what in (("dots:4@", "nothing after '@'"), ("dots:4@fast=1", "'fast=1' must be xla_NAME=VALUE"),
                       ("dots:4@xla_a", "'xla_a' must be xla_NAME=VALUE")):
         with pytest.raises(ValueError, match=what):
@@ -90,7 +92,7 @@ def test_bench_train_writes_each_sweep_point_as_it_ends(tmp_path, monkeypatch):
 def test_bench_train_sweep_runs_and_counts_flops(tmp_path, repo_root):
     out = tmp_path / "bench_train.json"
     _run(repo_root, "experiments.bench_train", "--config", "tiny", "--run.out", str(out), "--run.sweep",
-         "dots:2:compute@xla_cpu_enable_fast_math=false", "dots:2@xla_no_such_option=true", "--run.steps", "2",
+         "dots:2:compute+fusedproj@xla_cpu_enable_fast_math=false", "dots:2@xla_no_such_option=true", "--run.steps", "2",
          "--run.warmup", "1", "--run.no-profile-vae", "--run.autotune-cache-dir", str(tmp_path / "autotune"))
     r = json.loads(out.read_text())
     assert r["complete"] is True
@@ -98,8 +100,10 @@ def test_bench_train_sweep_runs_and_counts_flops(tmp_path, repo_root):
     (err,) = r["errors"]
     assert "point dots_2_o1" in err and "xla_no_such_option" in err
     (p,) = r["results"]
-    assert (p["remat"], p["per_device_batch"], p["residual_dtype"]) == ("dots", 2, "compute")
-    assert p["compiler_options"] == {"xla_cpu_enable_fast_math": False} and p["point_name"] == "dots_2_compute_o0"
+    assert (p["remat"], p["per_device_batch"], p["residual_dtype"], p["fused_projections"]) == (
+        "dots", 2, "compute", True)
+    assert p["compiler_options"] == {"xla_cpu_enable_fast_math": False}
+    assert p["point_name"] == "dots_2_compute-fusedproj_o0"
     assert p["init_param_prng"] == "unsafe_rbg"  # the sweep's default: the step is the same program
     assert p["init_params_on"] == "host"  # drawn by the CPU backend, then copied (the sweep's default)
     # the autotune cache option reached the compile (a GPU option: XLA:CPU accepts it and ignores it)

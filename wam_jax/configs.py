@@ -64,6 +64,11 @@ class VideoDiTConfig:
     # dtype (bf16 on GPU; as the official bf16 network, whose norms and modulation still run in fp32).
     # "compute" halves the stream's memory traffic (the carry, the scan's saved inputs, the fp32 adds).
     residual_dtype: Literal["float32", "compute"] = "float32"
+    # one matmul for the self-attention's q/k/v and one for the cross-attention's k/v, on the kernels
+    # concatenated at compute time (the checkpoint keeps q_proj/k_proj/v_proj): the backward then sums
+    # the three input gradients inside one GEMM (no separate add kernels) and the weight gradients come
+    # from one GEMM each. Same numbers up to the GEMMs' summation order.
+    fused_projections: bool = False
 
 
 @dataclass(frozen=True)

@@ -262,6 +262,39 @@ def test_compute_dtype_residual_stream(setup):
         VideoDiT(dataclasses.replace(cfg, residual_dtype="bf16")).apply(params, *args)
 
 
+def test_fused_projections_same_params_values_and_grads(setup):
+    """video.fused_projections: the same param tree (names, shapes, axes and init values) and the same
+    outputs and gradients in fp32, with one matmul per self-attention q/k/v and cross-attention k/v."""
+    cfg, model, _, params, fwd, args = setup
+    fused = VideoDiT(dataclasses.replace(cfg, fused_projections=True))
+    init = lambda m: m.init(jax.random.PRNGKey(5), *args)  # noqa: E731
+    ref_init, fused_init = init(model), init(fused)
+    assert jax.tree_util.tree_structure(ref_init) == jax.tree_util.tree_structure(fused_init)
+    for a, b in zip(jax.tree_util.tree_leaves(ref_init, is_leaf=lambda x: isinstance(x, nn.Partitioned)),
+                    jax.tree_util.tree_leaves(fused_init, is_leaf=lambda x: isinstance(x, nn.Partitioned)), strict=True):
+        assert getattr(a, "names", None) == getattr(b, "names", None)
+        np.testing.assert_array_equal(nn.unbox(a), nn.unbox(b))
+
+    def dots(m):
+        jaxpr = jax.make_jaxpr(lambda p: m.apply(p, *args))(params)
+        count = 0
+        for eqn in jaxpr.jaxpr.eqns:  # the block scan's body holds the per-block matmuls
+            for sub in jax.extend.core.jaxprs_in_params(eqn.params):
+                count += sum(e.primitive.name == "dot_general" for e in sub.eqns)
+        return count
+
+    assert dots(model) - dots(fused) == 3  # q/k/v 3 -> 1, cross k/v 2 -> 1
+
+    def loss(m, p):
+        return jnp.sum(jnp.square(m.apply(p, *args)))
+
+    np.testing.assert_allclose(fwd(params, *args), jax.jit(fused.apply)(params, *args), rtol=2e-5, atol=2e-5)
+    g_ref = jax.jit(jax.grad(lambda p: loss(model, p)))(params)
+    g_fused = jax.jit(jax.grad(lambda p: loss(fused, p)))(params)
+    for a, b in zip(jax.tree_util.tree_leaves(g_ref), jax.tree_util.tree_leaves(g_fused), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5 * float(np.abs(a).max()) + 1e-8)
+
+
 def test_input_validation(setup):
     cfg, model, _, params, _, (lat, cm, ts, txt) = setup
     with pytest.raises(ValueError, match="timesteps"):

@@ -35,7 +35,7 @@ from jax.ad_checkpoint import checkpoint_name
 from wam_jax.configs import VideoDiTConfig
 from wam_jax.models.remat import LN_STATS, MATMUL_INPUT, block_policy, parse_remat
 from wam_jax.nn.attention import attention, resolve_attention_impl
-from wam_jax.nn.axes import Dense
+from wam_jax.nn.axes import Dense, DenseKernel
 from wam_jax.nn.embeddings import timestep_sinusoid
 from wam_jax.nn.norms import RMSNorm
 from wam_jax.nn.rope import apply_rope_rotate_half, cosmos_rope_angles
@@ -97,9 +97,22 @@ class Attention(nn.Module):
         cfg = self.cfg
         d, nh = cfg.model_channels, cfg.num_heads
         b, lk, _ = context.shape
-        k = Dense(d, axes=(self.kv_axis, "heads"), dtype=self.dtype, name="k_proj")(context).reshape(b, lk, nh, d // nh)
-        v = Dense(d, axes=(self.kv_axis, "heads"), dtype=self.dtype, name="v_proj")(context).reshape(b, lk, nh, d // nh)
-        return k, v
+        if cfg.fused_projections:
+            k, v = self._fused_dense(context, ("k_proj", "v_proj"), self.kv_axis)
+        else:
+            k = Dense(d, axes=(self.kv_axis, "heads"), dtype=self.dtype, name="k_proj")(context)
+            v = Dense(d, axes=(self.kv_axis, "heads"), dtype=self.dtype, name="v_proj")(context)
+        return k.reshape(b, lk, nh, d // nh), v.reshape(b, lk, nh, d // nh)
+
+    def _fused_dense(self, x: jax.Array, names: tuple[str, ...], in_axis: str) -> list[jax.Array]:
+        """``[Dense(D, name=n)(x) for n in names]`` as ONE matmul on the kernels concatenated along their
+        output axis (``cfg.fused_projections``); the params are those separate Denses' (same names,
+        shapes, init and axes). -> one (..., D) array per name."""
+        d, dt = self.cfg.model_channels, self.dtype
+        w = jnp.concatenate([DenseKernel((x.shape[-1], d), (in_axis, "heads"), name=n)().astype(dt) for n in names],
+                            axis=1)
+        y = jnp.dot(x.astype(dt), w, preferred_element_type=dt)
+        return jnp.split(y, len(names), axis=-1)
 
     @nn.compact
     def __call__(self, x: jax.Array | None, context: jax.Array | None, angles: jax.Array | None,
@@ -123,6 +136,8 @@ class Attention(nn.Module):
                 raise ValueError("a fused qkv_proj only serves self-attention (its K/V input is the query input)")
             qkv = Dense(3 * d, axes=("embed", "heads"), dtype=dt, name="qkv_proj")(x)
             q, k, v = (y.reshape(b, lq, nh, hd) for y in jnp.split(qkv, 3, axis=-1))
+        elif cfg.fused_projections and context is x:
+            q, k, v = (y.reshape(b, lq, nh, hd) for y in self._fused_dense(x, ("q_proj", "k_proj", "v_proj"), "embed"))
         else:
             q = Dense(d, axes=("embed", "heads"), dtype=dt, name="q_proj")(x).reshape(b, lq, nh, hd)
             k, v = self._kv(context)

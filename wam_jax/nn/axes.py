@@ -54,3 +54,17 @@ class Dense(nn.Module):
             bias = logical_param(self, "bias", self.bias_init, (self.features,), (self.axes[1],), self.param_dtype)
             y = y + bias.astype(self.dtype)
         return y
+
+
+class DenseKernel(nn.Module):
+    """The kernel of a :class:`Dense` with the same name, shape (in, out), init and logical ``axes``,
+    declared but not applied: for callers that concatenate several Denses' kernels into one matmul while
+    the params keep the separate layout (``VideoDiTConfig.fused_projections``). -> the fp32 kernel."""
+
+    shape: tuple[int, int]
+    axes: tuple[str | None, str | None]
+    param_dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self) -> jax.Array:
+        return logical_param(self, "kernel", dense_init(), self.shape, self.axes, self.param_dtype)

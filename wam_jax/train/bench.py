@@ -62,8 +62,9 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
                 param_prng_impl: str | None = None,
                 params_on: str = "device",
                 autotune_cache_dir: str | None = None) -> tuple[list[dict[str, Any]], list[str]]:
-    """Time the step at each ``(remat, per_device_batch[, residual_dtype[, compiler_options]])`` point
-    (``residual_dtype``: the point's ``video.residual_dtype``, None = the config's; ``compiler_options``:
+    """Time the step at each ``(remat, per_device_batch[, video_overrides[, compiler_options]])`` point
+    (``video_overrides``: the point's ``VideoDiTConfig`` fields, e.g. ``{"residual_dtype": "compute",
+    "fused_projections": True}``, None = the config's; ``compiler_options``:
     a dict of XLA debug options for this point's compile only, e.g.
     ``{"xla_gpu_enable_dynamic_slice_fusion": True}``, so flag A/Bs share one process and one state)
     with ONE initialised state.
@@ -78,7 +79,7 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
     next is dispatched (up to session 17 the reported step time), so ``sync_overhead_s`` is the host
     time per step that the device sat idle.
     ``trace_dir``: also trace two steps of each point (``wam_jax.trace_summary``) into
-    ``trace_dir/NAME`` (NAME = ``REMAT_BATCH[_RESIDUAL][_oN]``, "+" in REMAT spelt "-"; N = the point's index when it has compiler
+    ``trace_dir/NAME`` (NAME = ``REMAT_BATCH[_RESIDUAL[-fusedproj]][_oN]``, "+" in REMAT spelt "-"; N = the point's index when it has compiler
     options) and add the summary (busiest ops, idle gaps) as ``result["profile"]``.
     ``param_prng_impl``: see :meth:`Trainer.init` (e.g. ``"unsafe_rbg"``: other init numbers, a much
     shorter init compile on a CPU; the step's program and its RNG are unchanged); ``params_on``: "host" draws
@@ -107,11 +108,14 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
             print("NOTE", errors[-1], flush=True)
             shared_options = {}
     for index, point in enumerate(points):
-        remat, b, residual, options = (*point, None, None)[:4]
-        video = cfg.model.video if residual is None else dataclasses.replace(cfg.model.video, residual_dtype=residual)
+        remat, b, video_overrides, options = (*point, None, None)[:4]
+        video_overrides = dict(video_overrides or {})
+        video = dataclasses.replace(cfg.model.video, **video_overrides)
         pcfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, remat=remat),
                                    model=dataclasses.replace(cfg.model, video=video))
-        name = (f"{remat.replace('+', '-')}_{b}" + ("" if residual is None else f"_{residual}")
+        model_tag = "-".join(([video_overrides["residual_dtype"]] if "residual_dtype" in video_overrides else [])
+                             + (["fusedproj"] if video_overrides.get("fused_projections") else []))
+        name = (f"{remat.replace('+', '-')}_{b}" + (f"_{model_tag}" if model_tag else "")
                 + (f"_o{index}" if options else ""))  # a file name: "dots+attn" -> "dots-attn"
         try:
             tr = Trainer(pcfg, stage, mesh, _table_spec(pcfg))
@@ -202,7 +206,7 @@ def _time_point(tr, cfg: configs.Config, stage: int, per_device_batch: int, mesh
     result = {
         "stage": stage, "devices": n, "device_kind": kind, "mesh": dict(mesh.shape),
         "per_device_batch": per_device_batch, "global_batch": gb, "remat": cfg.train.remat,
-        "residual_dtype": cfg.model.video.residual_dtype,
+        "residual_dtype": cfg.model.video.residual_dtype, "fused_projections": cfg.model.video.fused_projections,
         "compute_dtype": cfg.model.compute_dtype, "attention": cfg.model.video.attention,
         "compiler_options": dict(compiler_options or {}),
         "compile_s": compile_s, "step_times_s": times, "step_time_sync_s": sync_s,
