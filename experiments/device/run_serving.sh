@@ -1,9 +1,11 @@
 #!/bin/bash
-# One GPU call (carry [".whl_min"], timeout 600, an H100 for the goals): Policy.infer and the WebSocket
-# round trip (bench_policy) with each Policy.host_transfer mode in alternating rounds ("device": copies
-# around the program; "pinned_out": the result written to pinned host memory by the program; add
+# One GPU call (carry [".whl_min"], timeout 600, an H100 for the goals): first chunk_policy alone
+# (bench_infer, one process per flag set: "serving" twice, the second from the persistent compile cache;
+# the chunk goal's measurement, so it goes first), then Policy.infer and the WebSocket round trip
+# (bench_policy) with each Policy.host_transfer mode in alternating rounds ("device": copies around the
+# program; "pinned_out": the result written to pinned host memory by the program; add
 # "--run.host-transfers device pinned_host pinned_out" for all three) plus the trivial-program transfer
-# variants, then chunk_policy alone (bench_infer, its own process).
+# variants.
 # FLAG_SETS adds XLA flag sets for chunk_policy, e.g. "cublas=--xla_gpu_enable_triton_gemm=false".
 # FLAG_S: seconds per flag set (compile + 35 calls); 100 s ran out on an H200 in session 21.
 python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl_min/*.whl 2>&1 | grep -v "already exists"
@@ -14,7 +16,7 @@ export PYTHONPATH=/tmp/site PYTHONUNBUFFERED=1
 # JAX_CACHE=off compiles every program from scratch.
 if [ "${JAX_CACHE:-/tmp/jax_cache}" != off ]; then export JAX_COMPILATION_CACHE_DIR=${JAX_CACHE:-/tmp/jax_cache}; fi
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > $OUT/gpu.txt
+python3 -m experiments.bench_infer --config cosmos2b --run.out $OUT/flags.json --run.iters 30 --run.warmup 5 \
+  --run.flag-set-timeout-s ${FLAG_S:-220} --run.xla-flag-sets "serving=" "serving_again=" $FLAG_SETS 2>&1 | tee $OUT/flags.log | tail -4
 timeout ${POLICY_S:-300} python3 -m experiments.bench_policy --config cosmos2b --run.iters 50 --run.warmup 5 \
   --run.max-batch ${MAX_BATCH:-1} --run.out $OUT/bench_policy.json 2>&1 | tee $OUT/bench_policy.log | tail -18
-python3 -m experiments.bench_infer --config cosmos2b --run.out $OUT/flags.json --run.iters 30 --run.warmup 5 \
-  --run.flag-set-timeout-s ${FLAG_S:-220} --run.xla-flag-sets "serving=" $FLAG_SETS 2>&1 | tee $OUT/flags.log | tail -4
