@@ -18,5 +18,6 @@ if [ "${JAX_CACHE:-/tmp/jax_cache}" != off ]; then export JAX_COMPILATION_CACHE_
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > $OUT/gpu.txt
 python3 -m experiments.bench_infer --config cosmos2b --run.out $OUT/flags.json --run.iters 30 --run.warmup 5 \
   --run.flag-set-timeout-s ${FLAG_S:-220} --run.xla-flag-sets "serving=" "serving_again=" $FLAG_SETS 2>&1 | tee $OUT/flags.log | tail -4
-timeout ${POLICY_S:-300} python3 -m experiments.bench_policy --config cosmos2b --run.iters 50 --run.warmup 5 \
+# POLICY_S=0 skips bench_policy (the chunk alone, e.g. when the device budget is short)
+[ "${POLICY_S:-300}" -gt 0 ] && timeout ${POLICY_S:-300} python3 -m experiments.bench_policy --config cosmos2b --run.iters 50 --run.warmup 5 \
   --run.max-batch ${MAX_BATCH:-1} --run.out $OUT/bench_policy.json 2>&1 | tee $OUT/bench_policy.log | tail -18
