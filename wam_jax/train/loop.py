@@ -106,10 +106,12 @@ class Trainer:
         self.cfg, self.stage, self.mesh = cfg, stage, mesh
         self.model = build_model(cfg) if model is None else model
         self.table_spec = table_spec
-        ex = example_batch(cfg, 1, 2)
-        ex_rows = jnp.zeros((1, *table_spec.shape[1:]), table_spec.dtype)
+        ex = example_batch(cfg, 1, 2)  # host numpy
 
         def init_variables(rng):
+            # the prompt rows made inside the trace: a jax array made out here would live on the default
+            # device (a GPU), which the host draw of ``init(params_on="host")`` must not touch
+            ex_rows = jnp.zeros((1, *table_spec.shape[1:]), table_spec.dtype)
             return self.model.init_all(rng, ex, ex_rows)
 
         stage_cfg = cfg.train.stage(stage)
@@ -178,7 +180,9 @@ class Trainer:
             raise ValueError(f"Trainer.init(params_on='host') needs jax's CPU backend ({e}); include 'cpu' in "
                              "JAX_PLATFORMS (e.g. JAX_PLATFORMS=cuda,cpu) or use params_on='device'") from e
         host_rng = jax.device_put(rng, cpu)  # committed to the CPU: the draw below runs there
-        params = jax.device_put(jax.jit(draw)(host_rng), self.state_shardings.params)
+        with jax.default_device(cpu):  # and so does anything the trace makes without a device
+            host_params = jax.jit(draw)(host_rng)
+        params = jax.device_put(host_params, self.state_shardings.params)
         return jax.jit(self._state_from_params, out_shardings=self.state_shardings, donate_argnums=0)(params, rng)
 
     def init_from(self, source: str, rng) -> state_lib.TrainState:
