@@ -8,6 +8,7 @@
 # variants.
 # FLAG_SETS adds XLA flag sets for chunk_policy, e.g. "cublas=--xla_gpu_enable_triton_gemm=false".
 # FLAG_S: seconds per flag set (compile + 35 calls); 100 s ran out on an H200 in session 21.
+# CHUNK_AGAIN= (empty) runs chunk_policy once instead of twice.
 python3 -m pip install -q --no-index --no-deps --target /tmp/site .whl_min/*.whl 2>&1 | grep -v "already exists"
 export PYTHONPATH=/tmp/site PYTHONUNBUFFERED=1
 # jax's persistent compilation cache, shared by the processes below (and by XLA's per-fusion autotune
@@ -17,7 +18,7 @@ export PYTHONPATH=/tmp/site PYTHONUNBUFFERED=1
 if [ "${JAX_CACHE:-/tmp/jax_cache}" != off ]; then export JAX_COMPILATION_CACHE_DIR=${JAX_CACHE:-/tmp/jax_cache}; fi
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > $OUT/gpu.txt
 python3 -m experiments.bench_infer --config cosmos2b --run.out $OUT/flags.json --run.iters 30 --run.warmup 5 \
-  --run.flag-set-timeout-s ${FLAG_S:-220} --run.xla-flag-sets "serving=" "serving_again=" $FLAG_SETS 2>&1 | tee $OUT/flags.log | tail -4
+  --run.flag-set-timeout-s ${FLAG_S:-220} --run.xla-flag-sets "serving=" ${CHUNK_AGAIN-serving_again=} $FLAG_SETS 2>&1 | tee $OUT/flags.log | tail -4
 # POLICY_S=0 skips bench_policy (the chunk alone, e.g. when the device budget is short)
 [ "${POLICY_S:-300}" -gt 0 ] && timeout ${POLICY_S:-300} python3 -m experiments.bench_policy --config cosmos2b --run.iters 50 --run.warmup 5 \
   --run.max-batch ${MAX_BATCH:-1} --run.out $OUT/bench_policy.json 2>&1 | tee $OUT/bench_policy.log | tail -18
