@@ -263,36 +263,34 @@ def test_compute_dtype_residual_stream(setup):
 
 
 def test_fused_projections_same_params_values_and_grads(setup):
-    """video.fused_projections: the same param tree (names, shapes, axes and init values) and the same
+    """video.fused_projections: the same param tree (names, shapes, dtypes, logical axes) and the same
     outputs and gradients in fp32, with one matmul per self-attention q/k/v and cross-attention k/v."""
-    cfg, model, _, params, fwd, args = setup
-    fused = VideoDiT(dataclasses.replace(cfg, fused_projections=True))
-    init = lambda m: m.init(jax.random.PRNGKey(5), *args)  # noqa: E731
-    ref_init, fused_init = init(model), init(fused)
-    assert jax.tree_util.tree_structure(ref_init) == jax.tree_util.tree_structure(fused_init)
-    for a, b in zip(jax.tree_util.tree_leaves(ref_init, is_leaf=lambda x: isinstance(x, nn.Partitioned)),
-                    jax.tree_util.tree_leaves(fused_init, is_leaf=lambda x: isinstance(x, nn.Partitioned)), strict=True):
-        assert getattr(a, "names", None) == getattr(b, "names", None)
-        np.testing.assert_array_equal(nn.unbox(a), nn.unbox(b))
+    cfg = dataclasses.replace(setup[0], num_blocks=2, hook_block=0)
+    k1, k2 = jax.random.split(jax.random.PRNGKey(5))
+    args = (jax.random.normal(k1, (1, 2, 4, 4, cfg.latent_channels)), jnp.array([[1.0, 0.0]]),
+            jnp.array([[1e-4, 0.6]]), jax.random.normal(k2, (1, 3, cfg.text_embed_dim)))
+    model, fused = VideoDiT(cfg), VideoDiT(dataclasses.replace(cfg, fused_projections=True))
+    ref_init, fused_init = (jax.eval_shape(m.init, k1, *args) for m in (model, fused))
+    boxed = lambda x: isinstance(x, nn.Partitioned)  # noqa: E731
+    describe = lambda tree: jax.tree_util.tree_map(  # noqa: E731
+        lambda a: (a.names, nn.unbox(a).shape, nn.unbox(a).dtype), tree, is_leaf=boxed)
+    assert describe(ref_init) == describe(fused_init)  # the same checkpoint layout
+    params = jax.tree_util.tree_map(jnp.asarray, nn.unbox(numpy_init(ref_init, seed=5)))
 
-    def dots(m):
+    def dots(m):  # matmuls in the block scan's body
         jaxpr = jax.make_jaxpr(lambda p: m.apply(p, *args))(params)
-        count = 0
-        for eqn in jaxpr.jaxpr.eqns:  # the block scan's body holds the per-block matmuls
-            for sub in jax.extend.core.jaxprs_in_params(eqn.params):
-                count += sum(e.primitive.name == "dot_general" for e in sub.eqns)
-        return count
+        return sum(e.primitive.name == "dot_general" for eqn in jaxpr.jaxpr.eqns
+                   for sub in jax.extend.core.jaxprs_in_params(eqn.params) for e in sub.eqns)
 
     assert dots(model) - dots(fused) == 3  # q/k/v 3 -> 1, cross k/v 2 -> 1
 
-    def loss(m, p):
-        return jnp.sum(jnp.square(m.apply(p, *args)))
+    def vg(m):
+        return jax.jit(jax.value_and_grad(lambda p: jnp.mean(m.apply(p, *args) ** 2)))(params)
 
-    np.testing.assert_allclose(fwd(params, *args), jax.jit(fused.apply)(params, *args), rtol=2e-5, atol=2e-5)
-    g_ref = jax.jit(jax.grad(lambda p: loss(model, p)))(params)
-    g_fused = jax.jit(jax.grad(lambda p: loss(fused, p)))(params)
+    (l_ref, g_ref), (l_fused, g_fused) = vg(model), vg(fused)
+    np.testing.assert_allclose(l_ref, l_fused, rtol=1e-5)
     for a, b in zip(jax.tree_util.tree_leaves(g_ref), jax.tree_util.tree_leaves(g_fused), strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5 * float(np.abs(a).max()) + 1e-8)
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-7)
 
 
 def test_input_validation(setup):

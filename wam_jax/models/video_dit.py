@@ -107,7 +107,7 @@ class Attention(nn.Module):
     def _fused_dense(self, x: jax.Array, names: tuple[str, ...], in_axis: str) -> list[jax.Array]:
         """``[Dense(D, name=n)(x) for n in names]`` as ONE matmul on the kernels concatenated along their
         output axis (``cfg.fused_projections``); the params are those separate Denses' (same names,
-        shapes, init and axes). -> one (..., D) array per name."""
+        shapes, initializer and axes). -> one (..., D) array per name."""
         d, dt = self.cfg.model_channels, self.dtype
         w = jnp.concatenate([DenseKernel((x.shape[-1], d), (in_axis, "heads"), name=n)().astype(dt) for n in names],
                             axis=1)

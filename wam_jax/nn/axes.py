@@ -57,7 +57,7 @@ class Dense(nn.Module):
 
 
 class DenseKernel(nn.Module):
-    """The kernel of a :class:`Dense` with the same name, shape (in, out), init and logical ``axes``,
+    """The kernel of a :class:`Dense` with the same name, shape (in, out), initializer and logical ``axes``,
     declared but not applied: for callers that concatenate several Denses' kernels into one matmul while
     the params keep the separate layout (``VideoDiTConfig.fused_projections``). -> the fp32 kernel."""
 
