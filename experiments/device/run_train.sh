@@ -15,19 +15,20 @@ q = jnp.ones((2, 17, 4, 64), jnp.bfloat16)
 g = jax.grad(lambda q: attention(q, q, q, 'cudnn').astype(jnp.float32).sum())(q)
 print('preflight cudnn grad ok', g.shape, g.dtype)" || exit 1
 # default sweep (session 21 measured dots:32 at 42.8 % MFU and dots_inputs:32 at 42.4 % on an H200):
-# 1. the baseline;
-# 2. every new lever at once: "dots+attn+lnstats" also keeps the cuDNN attention forward's results
+# 1. every new lever at once: "dots+attn+lnstats" also keeps the cuDNN attention forward's results
 #    (session 21's trace ran the attention forward twice per block, 17.8 ms per step of recompute) and
 #    the LayerNorms' mean and variance (the backward's norm recompute then has no reductions); "fusedproj"
 #    (video.fused_projections) runs q/k/v as one matmul, so the backward's 23.2 ms of per-block add_any
 #    (the three input gradients summed) folds into one GEMM;
-# 3. the same with XLA's dynamic-slice fusion (per-point compile option: 36.8 ms per step of memcpy128
-#    in the scans' command buffers, the slices of stacked saved activations and weight gradients that
-#    the cuBLAS custom calls cannot read or write in place).
+# 2. the same at the larger batch (HUGE: 48 on an H200, ~110 GiB estimated; 20 on an H100), which
+#    spreads the per-step fixed costs (AdamW + guard ~39 ms, ~22 ms idle);
+# 3. the baseline, for the attribution (last: the goal is absolute, and a point may not fit the call).
+# Later: XLA's dynamic-slice fusion as a per-point option, e.g. "dots+attn+lnstats:$BIG:fusedproj@$DSF"
+# (36.8 ms per step of memcpy128 in the scans' command buffers: the slices of stacked saved activations
+# and weight gradients that the cuBLAS custom calls cannot read or write in place).
 # Each point is ~190 s with a cold autotune cache (compile ~156 s): the third may not fit.
 # Peaks: dots 16 60.7 GiB, dots 32 80.1 GiB (H200), ~1.2 GiB per sample, +attn ~+7 GiB at 32;
-# on an H100 (~73 GiB usable) batch 16. A larger batch (HUGE: 48 on an H200, 20 on an H100) is for a
-# later call, e.g. SWEEP="dots+attn+lnstats:$HUGE:fusedproj".
+# on an H100 (~73 GiB usable) batch 16.
 MIB=$(nvidia-smi --query-gpu=memory.total --format=csv,noheader,nounits | head -1)
 if [ "${MIB:-0}" -gt 100000 ]; then BIG=32; HUGE=48; else BIG=16; HUGE=20; fi
 DSF=xla_gpu_enable_dynamic_slice_fusion=true
@@ -37,7 +38,7 @@ if [ "${TRACE:-1}" = 0 ]; then TRACE_ARGS=""; else TRACE_ARGS="--run.trace-dir /
 # reuse the GEMM and fusion autotuning of the first (same kernels at the same batch).
 # INIT_ON=device draws the params on the GPU (the training loop's way: 154-247 s of an H200 at full size);
 # the default "host" draws them with the CPU backend and copies them over
-timeout ${TRAIN_S:-570} python3 -m experiments.bench_train --run.out $OUT/bench_train.json --run.sweep ${SWEEP:-dots:$BIG dots+attn+lnstats:$BIG:fusedproj dots+attn+lnstats:$BIG:fusedproj@$DSF} \
+timeout ${TRAIN_S:-570} python3 -m experiments.bench_train --run.out $OUT/bench_train.json --run.sweep ${SWEEP:-dots+attn+lnstats:$BIG:fusedproj dots+attn+lnstats:$HUGE:fusedproj dots:$BIG} \
   --run.init-on ${INIT_ON:-host} --run.autotune-cache-dir /tmp/xla_autotune \
   --run.steps ${STEPS:-5} --run.warmup 1 --run.no-profile-vae $TRACE_ARGS > $OUT/bench_train.log 2>&1
 tail -60 $OUT/bench_train.log
