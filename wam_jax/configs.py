@@ -66,7 +66,7 @@ class VideoDiTConfig:
     residual_dtype: Literal["float32", "compute"] = "float32"
     # one matmul for the self-attention's q/k/v and one for the cross-attention's k/v, on the kernels
     # concatenated at compute time (the checkpoint keeps q_proj/k_proj/v_proj): the backward then sums
-    # the three input gradients inside one GEMM (no separate add kernels) and the weight gradients come
+    # the three input gradients inside one GEMM and the weight gradients come
     # from one GEMM each. Same numbers up to the GEMMs' summation order. Meant for data / FSDP meshes: with
     # mesh.tensor > 1 the kernels' "heads" axis is split across devices and XLA reshards the concatenation
     # (correct, but extra communication).

@@ -18,8 +18,8 @@ print('preflight cudnn grad ok', g.shape, g.dtype)" || exit 1
 # 1. every new lever at once: "dots+attn+lnstats" also keeps the cuDNN attention forward's results
 #    (session 21's trace ran the attention forward twice per block, 17.8 ms per step of recompute) and
 #    the LayerNorms' mean and variance (the backward's norm recompute then has no reductions); "fusedproj"
-#    (video.fused_projections) runs q/k/v as one matmul, so the backward's 23.2 ms of per-block add_any
-#    (the three input gradients summed) folds into one GEMM;
+#    (video.fused_projections) runs q/k/v as one matmul (one GEMM each for the forward, the input
+#    gradient and the weight gradient instead of three);
 # 2. the same at the larger batch (HUGE: 48 on an H200, ~110 GiB estimated; 20 on an H100), which
 #    spreads the per-step fixed costs (AdamW + guard ~39 ms, ~22 ms idle);
 # 3. the baseline, for the attribution (last: the goal is absolute, and a point may not fit the call).
