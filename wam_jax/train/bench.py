@@ -79,8 +79,8 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
     next is dispatched (up to session 17 the reported step time), so ``sync_overhead_s`` is the host
     time per step that the device sat idle.
     ``trace_dir``: also trace two steps of each point (``wam_jax.trace_summary``) into
-    ``trace_dir/NAME`` (NAME = ``REMAT_BATCH[_RESIDUAL[-fusedproj]][_oN]``, "+" in REMAT spelt "-"; N = the point's index when it has compiler
-    options) and add the summary (busiest ops, idle gaps) as ``result["profile"]``.
+    ``trace_dir/NAME`` (NAME = ``REMAT_BATCH[_MODEL][_oN]``, "+" in REMAT spelt "-"; MODEL = the overridden residual dtype
+    and/or "fusedproj", joined by "-"; N = the point's index when it has compiler options) and add the summary (busiest ops, idle gaps) as ``result["profile"]``.
     ``param_prng_impl``: see :meth:`Trainer.init` (e.g. ``"unsafe_rbg"``: other init numbers, a much
     shorter init compile on a CPU; the step's program and its RNG are unchanged); ``params_on``: "host" draws
     the params with the CPU backend and copies them over (:meth:`Trainer.init`: at full size minutes
