@@ -79,14 +79,13 @@ def parse_sweep(points) -> list[tuple]:
             return False
         return True
 
-    def model_overrides(field: str | None) -> dict | None:
-        if field is None:
-            return None
+    def model_overrides(field: str) -> dict | None:
+        """The video-config overrides of a MODEL field, or None when a token is unknown or repeats a key."""
         out = {}
         for tok in field.split("+"):
             key, value = ("residual_dtype", tok) if tok in RESIDUAL_DTYPES else SWEEP_MODEL_TOKENS.get(tok, (None, None))
             if key is None or key in out:
-                return {"bad": tok}
+                return None
             out[key] = value
         return out
 
@@ -95,9 +94,9 @@ def parse_sweep(points) -> list[tuple]:
         spec, _, opts = str(p).partition("@")
         parts = spec.split(":")
         remat, b = parts[0], parts[1] if len(parts) > 1 else ""
-        video = model_overrides(parts[2] if len(parts) > 2 else None)
+        video = model_overrides(parts[2]) if len(parts) > 2 else None
         if (len(parts) not in (2, 3) or not valid_remat(remat) or not b.isdigit() or int(b) < 1
-                or (video is not None and "bad" in video)):
+                or (len(parts) > 2 and video is None)):
             raise ValueError(f"--run.sweep entry {p!r} must be REMAT:BATCH[:MODEL][@OPTION=VALUE,...] with REMAT "
                              f"a remat spec such as {REMAT_POLICIES} (wam_jax.models.remat), BATCH a positive "
                              f"integer and MODEL '+'-joined tokens, at most one of {RESIDUAL_DTYPES} "
