@@ -69,8 +69,15 @@ class VideoDiTConfig:
     # the three input gradients inside one GEMM and the weight gradients come
     # from one GEMM each. Same numbers up to the GEMMs' summation order. Meant for data / FSDP meshes: with
     # mesh.tensor > 1 the kernels' "heads" axis is split across devices and XLA reshards the concatenation
-    # (correct, but extra communication).
+    # (correct, but extra communication). Measured slower (H200, batch 56, session 23: +11.6 ms per step):
+    # the backward concatenates the three activation-sized gradients for the one GEMM, and the GEMM time
+    # does not drop; so it stays off.
     fused_projections: bool = False
+    # how a differentiated pass runs the blocks: "scan" (nn.scan; jax zero-fills the stacked saved
+    # activations before the loop writes them: 38 ms per step at batch 56 on an H200) or "vjp"
+    # (wam_jax.models.block_loop: the same blocks and remat policy with a hand-written VJP whose saved
+    # activations and per-block gradients live in uninitialised lax.empty buffers). Same numbers.
+    block_loop: Literal["scan", "vjp"] = "scan"
 
 
 @dataclass(frozen=True)
