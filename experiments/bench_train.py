@@ -37,7 +37,8 @@ class BenchArgs:
     out: str = "runs/bench_train.json"
     # "remat:batch[:model][@OPTION=VALUE,...]" points timed with ONE initialised state (e.g. "full:28
     # dots:12 dots:12:compute+fusedproj dots:12@xla_gpu_enable_dynamic_slice_fusion=true"; model = "+"-joined
-    # video-config tokens for that point (a video.residual_dtype, "fusedproj" = video.fused_projections),
+    # video-config tokens for that point (a video.residual_dtype, "fusedproj" = video.fused_projections,
+    # "vjploop" = video.block_loop "vjp"),
     # default the config's; after "@": XLA debug options for that
     # point's compile only); replaces the batches / auto_grow chain. Order them smallest-risk first: an
     # out-of-memory point may take the donated state with it and end the sweep.
@@ -60,15 +61,16 @@ def parse_args(argv):
     return parse_with_extra(BenchArgs, argv, default_preset="cosmos2b", description=__doc__, print_config=False)
 
 
-SWEEP_MODEL_TOKENS = {"fusedproj": ("fused_projections", True)}  # + RESIDUAL_DTYPES -> residual_dtype
+# MODEL tokens of a sweep point -> (video-config field, value); a residual dtype token sets residual_dtype
+SWEEP_MODEL_TOKENS = {"fusedproj": ("fused_projections", True), "vjploop": ("block_loop", "vjp")}
 
 
 def parse_sweep(points) -> list[tuple]:
     """("full:28", "dots:12:compute+fusedproj", "dots:12@xla_a=true,xla_b=2") -> [("full", 28, None),
     ("dots", 12, {"residual_dtype": "compute", "fused_projections": True}), ("dots", 12, None, {"xla_a":
     True, "xla_b": 2})]: (remat, batch, video-config overrides or None, XLA options). The third field
-    takes "+"-joined model tokens: a residual dtype (video.residual_dtype) and/or "fusedproj"
-    (video.fused_projections). Raises naming the bad entry."""
+    takes "+"-joined model tokens: a residual dtype (video.residual_dtype), "fusedproj"
+    (video.fused_projections) and/or "vjploop" (video.block_loop="vjp"). Raises naming the bad entry."""
     from wam_jax.models.remat import REMAT_POLICIES, parse_remat
     from wam_jax.models.video_dit import RESIDUAL_DTYPES
 
@@ -135,6 +137,7 @@ def _fmt_row(r: dict) -> str:
     residual = r.get("residual_dtype", "float32")
     remat = r["remat"] + ("" if residual == "float32" else f" + {residual} residual")
     remat += " + fused projections" if r.get("fused_projections") else ""
+    remat += " + vjp block loop" if r.get("block_loop") == "vjp" else ""
     remat += "".join(f" + {k}={v}" for k, v in (r.get("compiler_options") or {}).items())
     sync_ms = r.get("step_time_sync_s", float("nan")) * 1e3
     return (f"| {r['device_kind']} | {r['stage']} | {r['per_device_batch']} | {remat} | "
