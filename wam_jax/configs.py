@@ -76,7 +76,8 @@ class VideoDiTConfig:
     # how a differentiated pass runs the blocks: "scan" (nn.scan; jax zero-fills the stacked saved
     # activations before the loop writes them: 38 ms per step at batch 56 on an H200) or "vjp"
     # (wam_jax.models.block_loop: the same blocks and remat policy with a hand-written VJP whose saved
-    # activations and per-block gradients live in uninitialised lax.empty buffers). Same numbers.
+    # activations and per-block gradients live in uninitialised lax.empty buffers). Same numbers. One
+    # device only (the trainer refuses a larger mesh: the buffers carry no sharding).
     block_loop: Literal["scan", "vjp"] = "scan"
 
 

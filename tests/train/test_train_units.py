@@ -316,6 +316,11 @@ def test_full_size_train_step_traces(stage, residual, remat, fused, loop):
                               train=dataclasses.replace(cfg.train, remat=remat),
                               mesh=dataclasses.replace(cfg.mesh, data=1, fsdp=-1, tensor=1))
     mesh = sharding.make_mesh(cfg.mesh, jax.devices()[:1])
+    if loop == "vjp":  # its buffers carry no sharding: a larger mesh is refused, naming the fix
+        import types
+
+        with pytest.raises(ValueError, match="block_loop='vjp' runs on one device only .* use block_loop='scan'"):
+            Trainer(cfg, stage, types.SimpleNamespace(size=8), table_spec(cfg, 1))
     tr = Trainer(cfg, stage, mesh, table_spec(cfg, 1))
     state = jax.eval_shape(tr.init, jax.random.PRNGKey(0))
     batch = {k: jax.ShapeDtypeStruct(v.shape, v.dtype)

@@ -16,8 +16,8 @@ well. The residuals that are the block's own inputs are not stacked: parameter s
 loop-invariant inputs are read again, as ``scan``'s autodiff does. Same numbers as the scan: the
 same block, the same policy, the same pullback.
 
-Caveat: the buffers carry no sharding annotation, so on a multi-device mesh their layout is left to
-XLA's sharding propagation (checked on one device only).
+Caveat: the buffers carry no sharding annotation. XLA might then allocate them whole on every device
+of a mesh, so the trainer accepts ``video.block_loop="vjp"`` on one device only.
 """
 
 from __future__ import annotations
