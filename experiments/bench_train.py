@@ -70,7 +70,9 @@ def parse_sweep(points) -> list[tuple]:
     ("dots", 12, {"residual_dtype": "compute", "fused_projections": True}), ("dots", 12, None, {"xla_a":
     True, "xla_b": 2})]: (remat, batch, video-config overrides or None, XLA options). The third field
     takes "+"-joined model tokens: a residual dtype (video.residual_dtype), "fusedproj"
-    (video.fused_projections) and/or "vjploop" (video.block_loop="vjp"). Raises naming the bad entry."""
+    (video.fused_projections) and/or "vjploop" (video.block_loop="vjp"). After "@", a comma item without "="
+    continues the value before it (a list option: "@xla_gpu_enable_command_buffer=FUSION,CUBLAS"). Raises
+    naming the bad entry."""
     from wam_jax.models.remat import REMAT_POLICIES, parse_remat
     from wam_jax.models.video_dit import RESIDUAL_DTYPES
 
@@ -110,7 +112,15 @@ def parse_sweep(points) -> list[tuple]:
             out.append((remat, int(b), video))
             continue
         options = {}
-        for kv in opts.split(","):
+        # a comma item without "=" continues the value before it: a list value such as
+        # xla_gpu_enable_command_buffer=FUSION,CUBLAS keeps its commas
+        items = []
+        for item in opts.split(","):
+            if items and "=" not in item and item:
+                items[-1] += "," + item
+            else:
+                items.append(item)
+        for kv in items:
             k, eq, v = kv.partition("=")
             if not eq or not k.startswith("xla_") or not v:
                 raise ValueError(f"--run.sweep entry {p!r}: compiler option {kv!r} must be xla_NAME=VALUE, e.g. "
