@@ -337,9 +337,16 @@ def test_bench_sweep_without_the_autotune_cache_option_says_so_and_runs(tmp_path
     from wam_jax.train import bench
 
     monkeypatch.setattr(bench, "AUTOTUNE_CACHE_OPTION", "xla_gpu_no_such_autotune_cache_dir")
-    results, errors = bench.bench_sweep(configs.tiny(), 2, [("dots", 1)], devices=jax.devices()[:1], steps=1,
-                                        warmup=0, autotune_cache_dir=str(tmp_path), params_on="host")
+    # fast to compile on 2 cores (the init numbers and the emitted CPU code do not matter here): the unsafe_rbg
+    # param init (63 -> 13 s) and the point's own options, XLA:CPU at LLVM -O0 (37 -> 11 s); were the
+    # unknown option not dropped, it would reach this compile too and fail the point
+    fast = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True,
+            "xla_cpu_use_fusion_emitters": False}
+    results, errors = bench.bench_sweep(configs.tiny(), 2, [("dots", 1, None, fast)], devices=jax.devices()[:1],
+                                        steps=1, warmup=0, autotune_cache_dir=str(tmp_path), params_on="host",
+                                        param_prng_impl="unsafe_rbg")
     (err,) = errors
     assert "autotune cache" in err and "not used" in err and "xla_gpu_no_such_autotune_cache_dir" in err
     (r,) = results
     assert r["autotune_cache_dir"] is None and r["init_params_on"] == "host" and np.isfinite(r["loss"])
+    assert r["compiler_options"] == fast  # the point's own options were kept
