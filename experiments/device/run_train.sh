@@ -15,25 +15,31 @@ q = jnp.ones((2, 17, 4, 64), jnp.bfloat16)
 g = jax.grad(lambda q: attention(q, q, q, 'cudnn').astype(jnp.float32).sum())(q)
 print('preflight cudnn grad ok', g.shape, g.dtype)" || exit 1
 # default sweep (session 23 measured dots+attn+lnstats:56 at 44.8 % MFU on an H200, the best so far;
-# fused projections were slower, dynamic-slice fusion changed nothing):
+# fused projections were slower, dynamic-slice fusion alone changed nothing):
 # 1. "vjploop" (video.block_loop="vjp", wam_jax/models/block_loop.py): the same blocks with a hand-written
 #    VJP whose saved activations and per-block gradients live in uninitialised lax.empty buffers. jax's
 #    scan zero-fills those stacks first: 38 ms of session 23's 1734 ms step at batch 56 (~45.8 % if all
 #    of it goes). It has never run on a GPU: if its compile or run fails, the error is in the JSON and
 #    the sweep goes on;
-# 2. the same point with the scan, on the same machine (the A/B; machines of one kind differ).
-# Each point is ~190-250 s with a cold autotune cache; the second reuses part of it.
+# 2. the same with legacy cuBLAS GEMMs and dynamic-slice fusion ($NOLT). Session 23's trace: the 65 ms of
+#    memcpy128 are the forward's copies of each saved matmul output into its stack slice (one per saved
+#    GEMM output and block: 32928-row grids, e.g. bf16[32928,8192] in 254 us). The GEMMs are
+#    __cublas$lt$matmul calls; dynamic-slice fusion, which lets a GEMM write its slice in place, takes
+#    legacy __cublas$gemm calls (the hypothesis this point tests);
+# 3. the scan at the same batch, on the same machine (the A/B; it runs only if the call has time left).
+# Each point is ~190-250 s with a cold autotune cache; a later one reuses part of it.
 # Peaks (H200): dots+attn+lnstats 32 84.0 GiB, 48 105.4 GiB, 56 116.0 GiB (~1.4 GiB per sample);
 # on an H100 (~73 GiB usable) batch 16-20.
 MIB=$(nvidia-smi --query-gpu=memory.total --format=csv,noheader,nounits | head -1)
-if [ "${MIB:-0}" -gt 100000 ]; then BIG=32; HUGE=56; else BIG=16; HUGE=20; fi
+if [ "${MIB:-0}" -gt 100000 ]; then HUGE=56; else HUGE=20; fi
+NOLT=xla_gpu_enable_cublaslt=false,xla_gpu_enable_dynamic_slice_fusion=true
 # TRACE=0 skips the traces (~20 s per point) when the device budget is short
 if [ "${TRACE:-1}" = 0 ]; then TRACE_ARGS=""; else TRACE_ARGS="--run.trace-dir /tmp/trace_train"; fi
 # The points share XLA's per-fusion autotune cache (/tmp/xla_autotune), so the second and later compiles
 # reuse the GEMM and fusion autotuning of the first (same kernels at the same batch).
 # INIT_ON=device draws the params on the GPU (the training loop's way: 154-247 s of an H200 at full size);
 # the default "host" draws them with the CPU backend and copies them over
-timeout ${TRAIN_S:-570} python3 -m experiments.bench_train --run.out $OUT/bench_train.json --run.sweep ${SWEEP:-dots+attn+lnstats:$HUGE:vjploop dots+attn+lnstats:$HUGE} \
+timeout ${TRAIN_S:-570} python3 -m experiments.bench_train --run.out $OUT/bench_train.json --run.sweep ${SWEEP:-dots+attn+lnstats:$HUGE:vjploop dots+attn+lnstats:$HUGE:vjploop@$NOLT dots+attn+lnstats:$HUGE} \
   --run.init-on ${INIT_ON:-host} --run.autotune-cache-dir /tmp/xla_autotune \
   --run.steps ${STEPS:-5} --run.warmup 1 --run.no-profile-vae $TRACE_ARGS > $OUT/bench_train.log 2>&1
 tail -60 $OUT/bench_train.log
