@@ -18,6 +18,10 @@ from wam_jax.models.video_dit import VideoDiT
 from wam_jax.nn.init import numpy_init
 
 B, T, H, W = 2, 3, 8, 6
+# XLA:CPU at LLVM -O0 without the fusion emitters, for the tests that compile many gradient programs whose
+# numbers they compare with each other: ~3x shorter compiles on 2 cores, the same jaxprs
+FAST_CPU_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True,
+                    "xla_cpu_use_fusion_emitters": False}
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +89,8 @@ def test_remat_same_values_and_grads(setup):
 
     def vg(remat):
         mod = VideoDiT(cfg, remat=remat)
-        return jax.jit(jax.value_and_grad(lambda p: jnp.mean(mod.apply(p, *args) ** 2)))(params)
+        return jax.jit(jax.value_and_grad(lambda p: jnp.mean(mod.apply(p, *args) ** 2)),
+                       compiler_options=FAST_CPU_COMPILE)(params)
 
     def saved(remat):  # the residuals the backward keeps (print_saved_residuals: one line each)
         import contextlib
@@ -207,8 +212,8 @@ def test_text_projected_once_gives_the_same_numbers(setup):
     assert ctx.shape == (B, 5, cfg.crossattn_dim)
     np.testing.assert_allclose(np.asarray(jax.jit(projected)(params)), np.asarray(jax.jit(inline)(params)),
                                rtol=1e-6, atol=1e-6)
-    ga = jax.jit(jax.grad(lambda p: jnp.sum(inline(p) ** 2)))(params)
-    gb = jax.jit(jax.grad(lambda p: jnp.sum(projected(p) ** 2)))(params)
+    ga = jax.jit(jax.grad(lambda p: jnp.sum(inline(p) ** 2)), compiler_options=FAST_CPU_COMPILE)(params)
+    gb = jax.jit(jax.grad(lambda p: jnp.sum(projected(p) ** 2)), compiler_options=FAST_CPU_COMPILE)(params)
     gp = ga["params"]["crossattn_proj"]["kernel"]
     assert float(jnp.abs(gp).max()) > 0  # the projection is trained through the projected path too
     for a, b in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True):
@@ -285,7 +290,8 @@ def test_fused_projections_same_params_values_and_grads(setup):
     assert dots(model) - dots(fused) == 3  # q/k/v 3 -> 1, cross k/v 2 -> 1
 
     def vg(m):
-        return jax.jit(jax.value_and_grad(lambda p: jnp.mean(m.apply(p, *args) ** 2)))(params)
+        return jax.jit(jax.value_and_grad(lambda p: jnp.mean(m.apply(p, *args) ** 2)),
+                       compiler_options=FAST_CPU_COMPILE)(params)
 
     (l_ref, g_ref), (l_fused, g_fused) = vg(model), vg(fused)
     np.testing.assert_allclose(l_ref, l_fused, rtol=1e-5)
@@ -309,8 +315,8 @@ def test_vjp_block_loop_same_values_and_grads(setup):
     for remat, hook in (("dots+attn+lnstats", None), ("none", cfg.hook_block)):
         def vg(c, remat=remat, hook=hook):
             m = VideoDiT(c, remat=remat)
-            return jax.jit(jax.value_and_grad(
-                lambda p: jnp.mean(m.apply(p, *args, stop_after_block=hook) ** 2)))(params)
+            return jax.jit(jax.value_and_grad(lambda p: jnp.mean(m.apply(p, *args, stop_after_block=hook) ** 2)),
+                           compiler_options=FAST_CPU_COMPILE)(params)
 
         (l_ref, g_ref), (l_vjp, g_vjp) = vg(cfg), vg(vjp_cfg)
         np.testing.assert_allclose(l_vjp, l_ref, rtol=1e-6)
