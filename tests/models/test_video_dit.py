@@ -18,10 +18,6 @@ from wam_jax.models.video_dit import VideoDiT
 from wam_jax.nn.init import numpy_init
 
 B, T, H, W = 2, 3, 8, 6
-# XLA:CPU at LLVM -O0 without the fusion emitters, for the tests that compile many gradient programs whose
-# numbers they compare with each other: ~3x shorter compiles on 2 cores, the same jaxprs
-FAST_CPU_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True,
-                    "xla_cpu_use_fusion_emitters": False}
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +72,7 @@ def test_hook_does_not_compute_later_blocks(setup):
     assert any(float(jnp.abs(x).max()) > 0.0 for x in earlier)
 
 
-def test_remat_same_values_and_grads(setup):
+def test_remat_same_values_and_grads(setup, fast_cpu_compile):
     """Every remat spec ("full", "dots", "dots+norms", "dots+attn", "dots+lnstats", combinations) changes
     what is saved for the backward pass, never the numbers; a bad spec is refused naming the grammar."""
     cfg, _, _, _, _, _ = setup
@@ -90,7 +86,7 @@ def test_remat_same_values_and_grads(setup):
     def vg(remat):
         mod = VideoDiT(cfg, remat=remat)
         return jax.jit(jax.value_and_grad(lambda p: jnp.mean(mod.apply(p, *args) ** 2)),
-                       compiler_options=FAST_CPU_COMPILE)(params)
+                       compiler_options=fast_cpu_compile)(params)
 
     def saved(remat):  # the residuals the backward keeps (print_saved_residuals: one line each)
         import contextlib
@@ -195,7 +191,7 @@ def test_text_changes_output(setup):
     assert not np.allclose(a, b)
 
 
-def test_text_projected_once_gives_the_same_numbers(setup):
+def test_text_projected_once_gives_the_same_numbers(setup, fast_cpu_compile):
     """project_text + text_projected=True (a step's passes share one projection) == the inline projection,
     values and param gradients; a raw embedding passed as projected is refused by shape."""
     cfg, model, _, params, fwd, (lat, cm, ts, txt) = setup
@@ -212,8 +208,8 @@ def test_text_projected_once_gives_the_same_numbers(setup):
     assert ctx.shape == (B, 5, cfg.crossattn_dim)
     np.testing.assert_allclose(np.asarray(jax.jit(projected)(params)), np.asarray(jax.jit(inline)(params)),
                                rtol=1e-6, atol=1e-6)
-    ga = jax.jit(jax.grad(lambda p: jnp.sum(inline(p) ** 2)), compiler_options=FAST_CPU_COMPILE)(params)
-    gb = jax.jit(jax.grad(lambda p: jnp.sum(projected(p) ** 2)), compiler_options=FAST_CPU_COMPILE)(params)
+    ga = jax.jit(jax.grad(lambda p: jnp.sum(inline(p) ** 2)), compiler_options=fast_cpu_compile)(params)
+    gb = jax.jit(jax.grad(lambda p: jnp.sum(projected(p) ** 2)), compiler_options=fast_cpu_compile)(params)
     gp = ga["params"]["crossattn_proj"]["kernel"]
     assert float(jnp.abs(gp).max()) > 0  # the projection is trained through the projected path too
     for a, b in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True):
@@ -267,7 +263,7 @@ def test_compute_dtype_residual_stream(setup):
         VideoDiT(dataclasses.replace(cfg, residual_dtype="bf16")).apply(params, *args)
 
 
-def test_fused_projections_same_params_values_and_grads(setup):
+def test_fused_projections_same_params_values_and_grads(setup, fast_cpu_compile):
     """video.fused_projections: the same param tree (names, shapes, dtypes, logical axes) and the same
     outputs and gradients in fp32, with one matmul per self-attention q/k/v and cross-attention k/v."""
     cfg = dataclasses.replace(setup[0], num_blocks=2, hook_block=0)
@@ -291,7 +287,7 @@ def test_fused_projections_same_params_values_and_grads(setup):
 
     def vg(m):
         return jax.jit(jax.value_and_grad(lambda p: jnp.mean(m.apply(p, *args) ** 2)),
-                       compiler_options=FAST_CPU_COMPILE)(params)
+                       compiler_options=fast_cpu_compile)(params)
 
     (l_ref, g_ref), (l_fused, g_fused) = vg(model), vg(fused)
     np.testing.assert_allclose(l_ref, l_fused, rtol=1e-5)
@@ -299,7 +295,7 @@ def test_fused_projections_same_params_values_and_grads(setup):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-7)
 
 
-def test_vjp_block_loop_same_values_and_grads(setup):
+def test_vjp_block_loop_same_values_and_grads(setup, fast_cpu_compile):
     """video.block_loop="vjp" (wam_jax.models.block_loop) runs the same blocks on the same params: the
     same outputs, and the same loss and param gradients under a remat policy (full pass) and without one
     (the hook-truncated pass); a bad value is refused."""
@@ -316,7 +312,7 @@ def test_vjp_block_loop_same_values_and_grads(setup):
         def vg(c, remat=remat, hook=hook):
             m = VideoDiT(c, remat=remat)
             return jax.jit(jax.value_and_grad(lambda p: jnp.mean(m.apply(p, *args, stop_after_block=hook) ** 2)),
-                           compiler_options=FAST_CPU_COMPILE)(params)
+                           compiler_options=fast_cpu_compile)(params)
 
         (l_ref, g_ref), (l_vjp, g_vjp) = vg(cfg), vg(vjp_cfg)
         np.testing.assert_allclose(l_vjp, l_ref, rtol=1e-6)

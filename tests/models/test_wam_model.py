@@ -47,7 +47,7 @@ def test_param_tree_keys(env):
     assert "pos_embed" in params["motion"]
 
 
-def _grads_of_motion_loss(cfg, params, batch, rows, latents):
+def _grads_of_motion_loss(cfg, params, batch, rows, latents, compiler_options=None):
     model = MotionWAM(cfg)
 
     def f(p):
@@ -55,7 +55,7 @@ def _grads_of_motion_loss(cfg, params, batch, rows, latents):
                            method=MotionWAM.loss_from_latents)
         return m["motion_loss"], m
 
-    return jax.jit(jax.grad(f, has_aux=True))(params)
+    return jax.jit(jax.grad(f, has_aux=True), compiler_options=compiler_options)(params)
 
 
 def _absmax(tree):
@@ -63,9 +63,10 @@ def _absmax(tree):
 
 
 @pytest.mark.parametrize("detach", [False, True])
-def test_motion_loss_gradient_reaches_video_unless_detached(env, detach):
+def test_motion_loss_gradient_reaches_video_unless_detached(env, detach, fast_cpu_compile):
     _, params, batch, rows, latents = env
-    g, m = _grads_of_motion_loss(_with_wam(detach_video_features=detach), params, batch, rows, latents)
+    g, m = _grads_of_motion_loss(_with_wam(detach_video_features=detach), params, batch, rows, latents,
+                                 fast_cpu_compile)
     assert np.isfinite(float(m["motion_loss"])) and float(m["motion_loss"]) > 0
     np.testing.assert_allclose(float(m["loss"]), float(m["motion_loss"]) + float(m["video_loss"]), rtol=1e-6)
     assert _absmax(g["motion"]) > 0
@@ -130,7 +131,7 @@ def test_sample_actions_fixed_seed(env):
     assert float(jnp.max(jnp.abs(a - c))) > 1e-3
 
 
-def test_precomputed_time_conditioning_and_fused_qkv_same_chunk(env):
+def test_precomputed_time_conditioning_and_fused_qkv_same_chunk(env, fast_cpu_compile):
     """serving_time_conditioning (timestep embeddings + every AdaLN modulation of both DiTs, computed
     once at batch 1) and fuse_qkv (one q/k/v kernel per self-attention) give the same chunk as the
     training layout computing everything inside sample_actions, at batch B."""
@@ -142,7 +143,8 @@ def test_precomputed_time_conditioning_and_fused_qkv_same_chunk(env):
                                                 2 * CFG.motion.width)
     sample = jax.jit(lambda p, t, k: model.apply({"params": p}, batch["frames"][:, 0], batch["state"], rows,
                                                  batch["embodiment_id"], k, time_cond=t,
-                                                 method=MotionWAM.sample_actions))
+                                                 method=MotionWAM.sample_actions),
+                     compiler_options=fast_cpu_compile)
     key = jax.random.PRNGKey(11)
     np.testing.assert_allclose(sample(params, tc, key), sample(params, None, key), rtol=1e-5, atol=1e-5)
     # the constants are really used: modulations of another flow time change the chunk
@@ -165,7 +167,8 @@ def test_precomputed_time_conditioning_and_fused_qkv_same_chunk(env):
     c_model = MotionWAM(c_cfg)
     c_sample = jax.jit(lambda p, t, kv, k: c_model.apply({"params": p}, batch["frames"][:, 0], batch["state"], ctx,
                                                          batch["embodiment_id"], k, time_cond=t, text_kv=kv,
-                                                         method=MotionWAM.sample_actions))
+                                                         method=MotionWAM.sample_actions),
+                       compiler_options=fast_cpu_compile)
     f_params = fuse_qkv(c_params)
     served = c_sample(f_params, tc, kv, key)
     np.testing.assert_allclose(served, sample(params, None, key), rtol=1e-5, atol=1e-5)
