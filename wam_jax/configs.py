@@ -69,9 +69,9 @@ class VideoDiTConfig:
     # the three input gradients inside one GEMM and the weight gradients come
     # from one GEMM each. Same numbers up to the GEMMs' summation order. Meant for data / FSDP meshes: with
     # mesh.tensor > 1 the kernels' "heads" axis is split across devices and XLA reshards the concatenation
-    # (correct, but extra communication). Measured slower (H200, batch 56, session 23: +11.6 ms per step):
-    # the backward concatenates the three activation-sized gradients for the one GEMM, and the GEMM time
-    # does not drop; so it stays off.
+    # (correct, but extra communication). Measured slower (H200, batch 56, session 23: 1745.3 against
+    # 1733.7 ms per step, two machines; the trace agrees): the backward concatenates the three
+    # activation-sized gradients for the one GEMM (43 ms per step), and the GEMM time does not drop. Off.
     fused_projections: bool = False
     # how a differentiated pass runs the blocks: "scan" (nn.scan; jax zero-fills the stacked saved
     # activations before the loop writes them: 38 ms per step at batch 56 on an H200) or "vjp"
