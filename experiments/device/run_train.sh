@@ -14,6 +14,9 @@ from wam_jax.nn.attention import attention
 q = jnp.ones((2, 17, 4, 64), jnp.bfloat16)
 g = jax.grad(lambda q: attention(q, q, q, 'cudnn').astype(jnp.float32).sum())(q)
 print('preflight cudnn grad ok', g.shape, g.dtype)" || exit 1
+# the vjp block loop (the "vjploop" points) on toy blocks against lax.scan, and whether its buffers compile
+# to AllocateBuffer; a failure is reported here and the sweep still runs (its scan point stays valid)
+python3 -m experiments.device.check_block_loop 2>&1 | tail -3 | tee $OUT/check_block_loop.txt
 # default sweep (session 23 measured dots+attn+lnstats:56 at 44.8 % MFU on an H200, the best so far;
 # fused projections were slower, dynamic-slice fusion alone changed nothing):
 # 1. "vjploop" (video.block_loop="vjp", wam_jax/models/block_loop.py): the same blocks with a hand-written
