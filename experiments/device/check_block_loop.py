@@ -47,7 +47,31 @@ def main() -> int:
     ok = err < 1e-4
     print(f"block_loop preflight {'ok' if ok else 'FAILED'} on {jax.devices()[0].device_kind}: max relative grad "
           f"difference {err:.2e}, {allocs} AllocateBuffer in the compiled program")
+    if "--time" in sys.argv:
+        time_both(scanned, looped)
     return 0 if ok else 1
+
+
+def time_both(scanned, looped, rows: int = 16384, width: int = 2048, iters: int = 10):
+    """Gradient step time of both loops on larger toy blocks (bf16, stacks of a few GB): the difference is
+    about the scan's zero fill of its stacks."""
+    import time
+
+    k = jax.random.split(jax.random.key(1), 5)
+    bf = jnp.bfloat16
+    params = {"w1": (jax.random.normal(k[0], (L, width, 4 * width)) * 0.02).astype(bf),
+              "w2": (jax.random.normal(k[1], (L, 4 * width, width)) * 0.02).astype(bf)}
+    x, c = jax.random.normal(k[2], (rows, width), bf), jax.random.normal(k[3], (width,), bf)
+    xs = jax.random.normal(k[4], (L, rows, 4 * width), bf)
+    for name, f in (("scan", scanned), ("vjp loop", looped)):
+        g = jax.jit(jax.grad(lambda *a, f=f: jnp.sum(f(*a).astype(jnp.float32) ** 2), argnums=(0, 1)))
+        jax.block_until_ready(g(params, x, c, xs))
+        t0 = time.perf_counter()
+        for _ in range(iters):
+            out = g(params, x, c, xs)
+        jax.block_until_ready(out)
+        print(f"  {name}: {(time.perf_counter() - t0) / iters * 1e3:.2f} ms per grad step "
+              f"({L} blocks, x bf16[{rows},{width}], MLP width {4 * width})")
 
 
 if __name__ == "__main__":
