@@ -331,7 +331,7 @@ def test_full_size_train_step_traces(stage, residual, remat, fused, loop):
     assert m["loss"].shape == () and m["loss"].dtype == jnp.float32
 
 
-def test_bench_sweep_without_the_autotune_cache_option_says_so_and_runs(tmp_path, monkeypatch):
+def test_bench_sweep_without_the_autotune_cache_option_says_so_and_runs(tmp_path, monkeypatch, fast_cpu_compile):
     """An XLA that does not know the autotune-cache option: the sweep notes it in its errors (the
     option changes compile time only) and times the point without it; nothing else is dropped."""
     from wam_jax.train import bench
@@ -340,8 +340,7 @@ def test_bench_sweep_without_the_autotune_cache_option_says_so_and_runs(tmp_path
     # fast to compile on 2 cores (the init numbers and the emitted CPU code do not matter here): the unsafe_rbg
     # param init (63 -> 13 s) and the point's own options, XLA:CPU at LLVM -O0 (37 -> 11 s); were the
     # unknown option not dropped, it would reach this compile too and fail the point
-    fast = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True,
-            "xla_cpu_use_fusion_emitters": False}
+    fast = dict(fast_cpu_compile)
     results, errors = bench.bench_sweep(configs.tiny(), 2, [("dots", 1, None, fast)], devices=jax.devices()[:1],
                                         steps=1, warmup=0, autotune_cache_dir=str(tmp_path), params_on="host",
                                         param_prng_impl="unsafe_rbg")
