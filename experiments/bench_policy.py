@@ -46,8 +46,9 @@ class BenchArgs:
     micro_batch: int = 0  # envs per policy call inside the rollout (0 = all envs)
     # Policy.host_transfer modes timed for Policy.infer, alternating in rounds (the first is the policy's
     # mode for every other measurement; each mode is one more full-size compile, ~80 s on an H200).
-    # "pinned_host" measured the same as "device" in session 21 and is left out by default.
-    host_transfers: tuple[str, ...] = ("device", "pinned_out")
+    # "pinned_host" measured the same as "device" in session 21 and is left out by default; "pinned_out"
+    # (Policy's default) was 0.46 ms faster than "device" on an H100 in session 24.
+    host_transfers: tuple[str, ...] = ("pinned_out", "device")
     rounds: int = 2
     profile_host: bool = True  # cProfile one more round of Policy.infer (first mode): the host's share
     out: str = "runs/bench_policy.json"

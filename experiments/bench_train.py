@@ -37,8 +37,7 @@ class BenchArgs:
     out: str = "runs/bench_train.json"
     # "remat:batch[:model][@OPTION=VALUE,...]" points timed with ONE initialised state (e.g. "full:28
     # dots:12 dots:12:compute+fusedproj dots:12@xla_gpu_enable_dynamic_slice_fusion=true"; model = "+"-joined
-    # video-config tokens for that point (a video.residual_dtype, "fusedproj" = video.fused_projections,
-    # "vjploop" = video.block_loop "vjp"),
+    # video-config tokens for that point (a video.residual_dtype, "fusedproj" = video.fused_projections),
     # default the config's; after "@": XLA debug options for that
     # point's compile only); replaces the batches / auto_grow chain. Order them smallest-risk first: an
     # out-of-memory point may take the donated state with it and end the sweep.
@@ -62,15 +61,15 @@ def parse_args(argv):
 
 
 # MODEL tokens of a sweep point -> (video-config field, value); a residual dtype token sets residual_dtype
-SWEEP_MODEL_TOKENS = {"fusedproj": ("fused_projections", True), "vjploop": ("block_loop", "vjp")}
+SWEEP_MODEL_TOKENS = {"fusedproj": ("fused_projections", True)}
 
 
 def parse_sweep(points) -> list[tuple]:
     """("full:28", "dots:12:compute+fusedproj", "dots:12@xla_a=true,xla_b=2") -> [("full", 28, None),
     ("dots", 12, {"residual_dtype": "compute", "fused_projections": True}), ("dots", 12, None, {"xla_a":
     True, "xla_b": 2})]: (remat, batch, video-config overrides or None, XLA options). The third field
-    takes "+"-joined model tokens: a residual dtype (video.residual_dtype), "fusedproj"
-    (video.fused_projections) and/or "vjploop" (video.block_loop="vjp"). After "@", a comma item without "="
+    takes "+"-joined model tokens: a residual dtype (video.residual_dtype) and/or "fusedproj"
+    (video.fused_projections). After "@", a comma item without "="
     continues the value before it (a list option: "@xla_gpu_enable_command_buffer=FUSION,CUBLAS"). Raises
     naming the bad entry."""
     from wam_jax.models.remat import REMAT_POLICIES, parse_remat
@@ -147,7 +146,6 @@ def _fmt_row(r: dict) -> str:
     residual = r.get("residual_dtype", "float32")
     remat = r["remat"] + ("" if residual == "float32" else f" + {residual} residual")
     remat += " + fused projections" if r.get("fused_projections") else ""
-    remat += " + vjp block loop" if r.get("block_loop") == "vjp" else ""
     remat += "".join(f" + {k}={v}" for k, v in (r.get("compiler_options") or {}).items())
     sync_ms = r.get("step_time_sync_s", float("nan")) * 1e3
     return (f"| {r['device_kind']} | {r['stage']} | {r['per_device_batch']} | {remat} | "

@@ -60,9 +60,9 @@ def test_bench_train_sweep_points_parse_and_bad_ones_are_named():
     assert parse_sweep(["dots:4@xla_a=true,xla_b=2,xla_c=0.5,xla_d=x"]) == [
         ("dots", 4, None, {"xla_a": True, "xla_b": 2, "xla_c": 0.5, "xla_d": "x"})]
     assert parse_sweep(["dots:4:fusedproj@xla_a=1"]) == [("dots", 4, {"fused_projections": True}, {"xla_a": 1})]
-    # the block loop token, and a list-valued option that keeps its commas before the next option
-    assert parse_sweep(["dots:56:vjploop@xla_cmd=FUSION,CUBLAS,xla_b=2"]) == [
-        ("dots", 56, {"block_loop": "vjp"}, {"xla_cmd": "FUSION,CUBLAS", "xla_b": 2})]
+    # a list-valued option keeps its commas before the next option
+    assert parse_sweep(["dots:56:compute@xla_cmd=FUSION,CUBLAS,xla_b=2"]) == [
+        ("dots", 56, {"residual_dtype": "compute"}, {"xla_cmd": "FUSION,CUBLAS", "xla_b": 2})]
     for bad, what in (("dots:4@", "nothing after '@'"), ("dots:4@fast=1", "'fast=1' must be xla_NAME=VALUE"),
                       ("dots:4@xla_a", "'xla_a' must be xla_NAME=VALUE"),
                       ("dots:4@xla_a=1,b=2", "'b=2' must be xla_NAME=VALUE"),
@@ -105,7 +105,7 @@ def test_bench_train_writes_each_sweep_point_as_it_ends(tmp_path, monkeypatch):
 def test_bench_train_sweep_runs_and_counts_flops(tmp_path, repo_root):
     out = tmp_path / "bench_train.json"
     _run(repo_root, "experiments.bench_train", "--config", "tiny", "--run.out", str(out), "--run.sweep",
-         "dots:2:compute+fusedproj+vjploop@xla_cpu_enable_fast_math=false", "dots:2@xla_no_such_option=true",
+         "dots:2:compute+fusedproj@xla_cpu_enable_fast_math=false", "dots:2@xla_no_such_option=true",
          "--run.steps", "2",
          "--run.warmup", "1", "--run.no-profile-vae", "--run.autotune-cache-dir", str(tmp_path / "autotune"))
     r = json.loads(out.read_text())
@@ -114,10 +114,10 @@ def test_bench_train_sweep_runs_and_counts_flops(tmp_path, repo_root):
     (err,) = r["errors"]
     assert "point dots_2_o1" in err and "xla_no_such_option" in err
     (p,) = r["results"]
-    assert (p["remat"], p["per_device_batch"], p["residual_dtype"], p["fused_projections"], p["block_loop"]) == (
-        "dots", 2, "compute", True, "vjp")
+    assert (p["remat"], p["per_device_batch"], p["residual_dtype"], p["fused_projections"]) == (
+        "dots", 2, "compute", True)
     assert p["compiler_options"] == {"xla_cpu_enable_fast_math": False}
-    assert p["point_name"] == "dots_2_compute-fusedproj-vjploop_o0"
+    assert p["point_name"] == "dots_2_compute-fusedproj_o0"
     assert p["init_param_prng"] == "unsafe_rbg"  # the sweep's default: the step is the same program
     assert p["init_params_on"] == "host"  # drawn by the CPU backend, then copied (the sweep's default)
     # the autotune cache option reached the compile (a GPU option: XLA:CPU accepts it and ignores it)

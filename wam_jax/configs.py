@@ -73,12 +73,6 @@ class VideoDiTConfig:
     # 1733.7 ms per step, two machines; the trace agrees): the backward concatenates the three
     # activation-sized gradients for the one GEMM (43 ms per step), and the GEMM time does not drop. Off.
     fused_projections: bool = False
-    # how a differentiated pass runs the blocks: "scan" (nn.scan; jax zero-fills the stacked saved
-    # activations before the loop writes them: 38 ms per step at batch 56 on an H200) or "vjp"
-    # (wam_jax.models.block_loop: the same blocks and remat policy with a hand-written VJP whose saved
-    # activations and per-block gradients live in uninitialised lax.empty buffers). Same numbers. One
-    # device only (the trainer refuses a larger mesh: the buffers carry no sharding).
-    block_loop: Literal["scan", "vjp"] = "scan"
 
 
 @dataclass(frozen=True)
@@ -218,8 +212,11 @@ class TrainConfig:
     grad_clip: float = 1.0
     grad_accum: int = 1
     ema_decay: float = 0.0  # 0 = no EMA
-    # Video-DiT block remat spec: "none", "full", "dots" or "dots+EXTRA[+EXTRA]" (wam_jax.models.remat)
-    remat: str = "full"
+    # Video-DiT block remat spec: "none", "full", "dots" or "dots+EXTRA[+EXTRA]" (wam_jax.models.remat).
+    # Default "dots+attn+lnstats": the fastest measured (45.5 % MFU, stage 2, batch 56 on an H200,
+    # BENCHMARKS.md session 24), ~1.4-1.55 GiB of activations per sample on one device; "full" keeps only
+    # each block's input (least memory, one more forward of every block in the backward).
+    remat: str = "dots+attn+lnstats"
     seed: int = 0
     log_every: int = 1
     ckpt_every: int = 10

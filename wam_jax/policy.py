@@ -112,8 +112,11 @@ def request_layout(image_shape: tuple[int, ...], state_dim: int, batch: int) -> 
 #   "pinned_out": the request as in "device" (the numpy buffer into the call), the result written by
 #     the program to pinned host memory. Session 21 (H200): "pinned_host" saved 0.50 ms of the result
 #     fetch (d2h 0.55 -> 0.05 ms) and paid 0.52 ms more for its request's device_put (pack 0.07 -> 0.59
-#     ms); this mode keeps the saving without the cost (not yet run on a GPU).
+#     ms); this mode keeps the saving without the cost. Session 24 (H100, 100 calls of each in
+#     alternating rounds): Policy.infer 11.56 ms against 12.02 ms in "device" (d2h 0.065 against 0.686
+#     ms, compute the same). The default (DEFAULT_HOST_TRANSFER).
 HOST_TRANSFERS = ("device", "pinned_host", "pinned_out")
+DEFAULT_HOST_TRANSFER = "pinned_out"
 
 
 def _sample_packed(model_cfg, layout: PackedLayout, to_device, params: dict, packed: jax.Array) -> jax.Array:
@@ -180,14 +183,16 @@ class Policy:
       model_cfg: the ModelConfig that ``params["model"]`` belongs to (default ``cfg.model``;
         :meth:`create` passes the cached-text config).
       host_transfer: where a call's request and result live (``HOST_TRANSFERS``; see there): "device"
-        (copied around the program), "pinned_host" (copied by the program) or "pinned_out" (only the
-        result copied by the program). The same numbers; only the fixed cost per call differs. May be
-        changed between calls (each mode compiles once).
+        (copied around the program), "pinned_host" (copied by the program) or "pinned_out" (the
+        default: only the result copied by the program, 0.46 ms less per call on an H100). The same
+        numbers; only the fixed cost per call differs. May be changed between calls (each mode compiles
+        once).
     """
 
     def __init__(self, cfg: Config, params: dict, prompts: Sequence[str], *, embodiment_id: int = 0,
                  state_fn=None, state_fn_jax=None, raw_state_dim: int | None = None, max_batch: int = 8,
-                 seed: int = 0, metadata: dict | None = None, model_cfg=None, host_transfer: str = "device"):
+                 seed: int = 0, metadata: dict | None = None, model_cfg=None,
+                 host_transfer: str = DEFAULT_HOST_TRANSFER):
         from wam_jax.models.wam import MotionWAM
 
         missing = {"model", "prompts", "action_scale", "action_offset"} - set(params)
@@ -603,7 +608,7 @@ def _embodiment_tables(cfg: Config, stats_by_emb: dict) -> tuple[np.ndarray, np.
 
 def load_policy(checkpoint_dir: str, *, embodiment: str | None = None, max_batch: int = 8, seed: int = 0,
                 warmup: bool = False, step: int | None = None, vae_conv_impl: str | None = None,
-                motion_attention: str | None = None, host_transfer: str = "device") -> Policy:
+                motion_attention: str | None = None, host_transfer: str = DEFAULT_HOST_TRANSFER) -> Policy:
     """Restore a policy from a training checkpoint directory (params, config, norm stats, prompts).
 
     Args:
@@ -615,8 +620,8 @@ def load_policy(checkpoint_dir: str, *, embodiment: str | None = None, max_batch
       step: checkpoint step (default: the latest).
       vae_conv_impl, motion_attention: kernel choices, see :meth:`Policy.create` (default: "gemm" and
         "xla" on accelerators, the checkpoint config's on CPU).
-      host_transfer: see :class:`Policy` ("pinned_host" ran on an H200 in session 21 at the speed of
-        "device"; "pinned_out" has not run on a GPU yet, BENCHMARKS.md).
+      host_transfer: see :class:`Policy` (default "pinned_out": on an H100 0.46 ms per call less than
+        "device", session 24; "pinned_host" ran on an H200 at the speed of "device", session 21).
     """
     from pathlib import Path
 

@@ -2,10 +2,10 @@
 # One GPU call (carry [".whl_min"], timeout 600, an H100 for the goals): first chunk_policy alone
 # (bench_infer, one process per flag set: "serving" twice, the second from the persistent compile cache;
 # the chunk goal's measurement, so it goes first), then Policy.infer and the WebSocket round trip
-# (bench_policy) with each Policy.host_transfer mode in alternating rounds ("device": copies around the
-# program; "pinned_out": the result written to pinned host memory by the program; add
-# "--run.host-transfers device pinned_host pinned_out" for all three) plus the trivial-program transfer
-# variants.
+# (bench_policy) with each Policy.host_transfer mode in alternating rounds ("pinned_out", the default
+# since session 24: the result written to pinned host memory by the program; "device": copies around the
+# program; add "--run.host-transfers pinned_out device pinned_host" for all three) plus the
+# trivial-program transfer variants.
 # FLAG_SETS adds XLA flag sets for chunk_policy, e.g. "cublas=--xla_gpu_enable_triton_gemm=false".
 # FLAG_S: seconds per flag set (compile + 35 calls); 100 s ran out on an H200 in session 21.
 # CHUNK_AGAIN= (empty) runs chunk_policy once instead of twice.

@@ -14,35 +14,25 @@ from wam_jax.nn.attention import attention
 q = jnp.ones((2, 17, 4, 64), jnp.bfloat16)
 g = jax.grad(lambda q: attention(q, q, q, 'cudnn').astype(jnp.float32).sum())(q)
 print('preflight cudnn grad ok', g.shape, g.dtype)" || exit 1
-# the vjp block loop (the "vjploop" points) on toy blocks against lax.scan, and whether its buffers compile
-# to AllocateBuffer; a failure is reported here and the sweep still runs (its scan point stays valid)
-python3 -m experiments.device.check_block_loop 2>&1 | tail -3 | tee $OUT/check_block_loop.txt
-# default sweep (session 23 measured dots+attn+lnstats:56 at 44.8 % MFU on an H200, the best so far;
-# fused projections were slower, dynamic-slice fusion alone changed nothing):
-# 1. "vjploop" (video.block_loop="vjp", wam_jax/models/block_loop.py): the same blocks with a hand-written
-#    VJP whose saved activations and per-block gradients live in uninitialised lax.empty buffers. jax's
-#    scan zero-fills those stacks first: 38 ms of session 23's 1734 ms step at batch 56 (~45.8 % if all
-#    of it goes). It has never run on a GPU: if its compile or run fails, the error is in the JSON and
-#    the sweep goes on;
-# 2. the same with legacy cuBLAS GEMMs and dynamic-slice fusion ($NOLT). Session 23's trace: the 65 ms of
-#    memcpy128 are the forward's copies of each saved matmul output into its stack slice (one per saved
-#    GEMM output and block: 32928-row grids, e.g. bf16[32928,8192] in 254 us). The GEMMs are
-#    __cublas$lt$matmul calls; dynamic-slice fusion, which lets a GEMM write its slice in place, takes
-#    legacy __cublas$gemm calls (the hypothesis this point tests);
-# 3. the scan at the same batch, on the same machine (the A/B; it runs only if the call has time left).
-# Each point is ~190-250 s with a cold autotune cache; a later one reuses part of it.
-# Peaks (H200): dots+attn+lnstats 32 84.0 GiB, 48 105.4 GiB, 56 116.0 GiB (~1.4 GiB per sample);
-# on an H100 (~73 GiB usable) batch 16-20.
+# default sweep: the measured best, then one batch larger. Session 24 (H200): dots+attn+lnstats at batch
+# 56 ran 1707.4 / 1703.7 ms per step in two processes, 45.5 % MFU (session 23's H200: 1733.7 ms, 44.8 %).
+# Session 24 also measured and dropped a hand-written VJP block loop (uninitialised saved-activation
+# buffers instead of scan's zero-filled ones: 1800.1 ms at 56, slower) and legacy cuBLAS with dynamic-slice
+# fusion (no change at batch 20 on an H100); session 23: fused projections slower, dynamic-slice fusion
+# alone no change. Batch 60 (~1.4 GiB per sample: near 122 GiB of 128.6) has not run: it goes last, as an
+# out-of-memory point may take the donated state with it.
+# Each point is ~140-190 s of compile with a cold autotune cache; a later one reuses part of it.
+# Peaks (H200): dots+attn+lnstats 32 84.0 GiB, 48 105.4 GiB, 56 116.0-116.4 GiB;
+# on an H100 (~73 GiB usable) batch 20 peaks at 67.9 GiB.
 MIB=$(nvidia-smi --query-gpu=memory.total --format=csv,noheader,nounits | head -1)
-if [ "${MIB:-0}" -gt 100000 ]; then HUGE=56; else HUGE=20; fi
-NOLT=xla_gpu_enable_cublaslt=false,xla_gpu_enable_dynamic_slice_fusion=true
+if [ "${MIB:-0}" -gt 100000 ]; then HUGE=56; MORE=60; else HUGE=20; MORE=22; fi
 # TRACE=0 skips the traces (~20 s per point) when the device budget is short
 if [ "${TRACE:-1}" = 0 ]; then TRACE_ARGS=""; else TRACE_ARGS="--run.trace-dir /tmp/trace_train"; fi
 # The points share XLA's per-fusion autotune cache (/tmp/xla_autotune), so the second and later compiles
 # reuse the GEMM and fusion autotuning of the first (same kernels at the same batch).
 # INIT_ON=device draws the params on the GPU (the training loop's way: 154-247 s of an H200 at full size);
 # the default "host" draws them with the CPU backend and copies them over
-timeout ${TRAIN_S:-570} python3 -m experiments.bench_train --run.out $OUT/bench_train.json --run.sweep ${SWEEP:-dots+attn+lnstats:$HUGE:vjploop dots+attn+lnstats:$HUGE:vjploop@$NOLT dots+attn+lnstats:$HUGE} \
+timeout ${TRAIN_S:-570} python3 -m experiments.bench_train --run.out $OUT/bench_train.json --run.sweep ${SWEEP:-dots+attn+lnstats:$HUGE dots+attn+lnstats:$MORE} \
   --run.init-on ${INIT_ON:-host} --run.autotune-cache-dir /tmp/xla_autotune \
   --run.steps ${STEPS:-5} --run.warmup 1 --run.no-profile-vae $TRACE_ARGS > $OUT/bench_train.log 2>&1
 tail -60 $OUT/bench_train.log

@@ -295,34 +295,6 @@ def test_fused_projections_same_params_values_and_grads(setup, fast_cpu_compile)
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-7)
 
 
-def test_vjp_block_loop_same_values_and_grads(setup, fast_cpu_compile):
-    """video.block_loop="vjp" (wam_jax.models.block_loop) runs the same blocks on the same params: the
-    same outputs, and the same loss and param gradients under a remat policy (full pass) and without one
-    (the hook-truncated pass); a bad value is refused."""
-    cfg = dataclasses.replace(setup[0], num_blocks=3, hook_block=1)
-    k1, k2 = jax.random.split(jax.random.PRNGKey(7))
-    args = (jax.random.normal(k1, (1, 2, 4, 4, cfg.latent_channels)), jnp.array([[1.0, 0.0]]),
-            jnp.array([[1e-4, 0.6]]), jax.random.normal(k2, (1, 3, cfg.text_embed_dim)))
-    vjp_cfg = dataclasses.replace(cfg, block_loop="vjp")
-    params = jax.tree_util.tree_map(
-        jnp.asarray, nn.unbox(numpy_init(jax.eval_shape(lambda: VideoDiT(cfg).init(k1, *args)), seed=7)))
-    ref, got = VideoDiT(cfg), VideoDiT(vjp_cfg)
-    np.testing.assert_array_equal(got.apply(params, *args), ref.apply(params, *args))
-    for remat, hook in (("dots+attn+lnstats", None), ("none", cfg.hook_block)):
-        def vg(c, remat=remat, hook=hook):
-            m = VideoDiT(c, remat=remat)
-            return jax.jit(jax.value_and_grad(lambda p: jnp.mean(m.apply(p, *args, stop_after_block=hook) ** 2)),
-                           compiler_options=fast_cpu_compile)(params)
-
-        (l_ref, g_ref), (l_vjp, g_vjp) = vg(cfg), vg(vjp_cfg)
-        np.testing.assert_allclose(l_vjp, l_ref, rtol=1e-6)
-        assert jax.tree_util.tree_structure(g_vjp) == jax.tree_util.tree_structure(g_ref)
-        for a, b in zip(jax.tree_util.tree_leaves(g_vjp), jax.tree_util.tree_leaves(g_ref), strict=True):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-7)
-    with pytest.raises(ValueError, match="block_loop"):
-        VideoDiT(dataclasses.replace(cfg, block_loop="manual")).apply(params, *args)
-
-
 def test_input_validation(setup):
     cfg, model, _, params, _, (lat, cm, ts, txt) = setup
     with pytest.raises(ValueError, match="timesteps"):

@@ -86,7 +86,7 @@ def test_serving_kernel_overrides(policy, tiny_checkpoint, monkeypatch):
 
     gemm = load_policy(str(tiny_checkpoint), max_batch=2, vae_conv_impl="gemm", motion_attention="cudnn",
                        host_transfer="pinned_host")
-    assert gemm.host_transfer == "pinned_host" and policy.host_transfer == "device"
+    assert gemm.host_transfer == "pinned_host" and policy.host_transfer == wam_policy.DEFAULT_HOST_TRANSFER
     assert gemm.model_cfg.vae.conv_impl == "gemm" and policy.model_cfg.vae.conv_impl == "lax"
     assert gemm.model_cfg.motion.attention == "cudnn" and policy.model_cfg.motion.attention == "auto"
     assert dataclasses.replace(gemm.model_cfg, vae=policy.model_cfg.vae, motion=policy.model_cfg.motion) \
@@ -168,17 +168,19 @@ def test_infer_is_sample_fn_on_one_packed_transfer(policy):
     ref = np.asarray(policy.jit_sample_fn(policy.params, one, key))[0]
     np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-5)
 
-    # host_transfer="pinned_host": the request in pinned host memory, both copies inside the program;
-    # the same chunk for the same call key, the result handed back in host memory
-    # "pinned_out": the numpy request into the call as in "device", only the result in pinned host memory
-    for mode in ("pinned_host", "pinned_out"):
+    # every host_transfer mode gives the same chunk for the same call key (``got``: the default,
+    # "pinned_out": the numpy request into the call, only the result in pinned host memory);
+    # "device": both copies around the program; "pinned_host": the request in pinned host memory, both
+    # copies inside the program
+    assert policy.host_transfer == "pinned_out"
+    for mode in ("device", "pinned_host"):
         policy.host_transfer = mode
         try:
             policy._calls -= 1  # replay the call above: the same key [seed, call count]
-            pinned = policy.infer(obs)["actions"]
+            other = policy.infer(obs)["actions"]
         finally:
-            policy.host_transfer = "device"
-        np.testing.assert_array_equal(pinned, got, err_msg=mode)
+            policy.host_transfer = wam_policy.DEFAULT_HOST_TRANSFER
+        np.testing.assert_array_equal(other, got, err_msg=mode)
     layout = wam_policy.request_layout(policy.image_shape, policy.state_dim, 1)
     assert wam_policy.host_transfer_shardings("pinned_out")[:2] == (None, None)  # the request as "device"
     out = wam_policy._jitted_sample_packed(policy.model_cfg, layout, "pinned_out")(

@@ -297,30 +297,24 @@ def test_init_from_checkpoint_skips_random_init_and_seeds_ema_with_loaded_params
         dst.init_from(str(tmp_path / "missing"), jax.random.PRNGKey(1))
 
 
-@pytest.mark.parametrize("stage,residual,remat,fused,loop", [
-    (1, "float32", "full", False, "scan"), (2, "float32", "full", False, "scan"),
-    (2, "compute", "full", False, "scan"), (2, "float32", "dots+attn+lnstats", True, "vjp")])
-def test_full_size_train_step_traces(stage, residual, remat, fused, loop):
+@pytest.mark.parametrize("stage,residual,remat,fused", [
+    (1, "float32", "full", False), (2, "float32", "full", False),
+    (2, "compute", "full", False), (2, "float32", "dots+attn+lnstats", True)])
+def test_full_size_train_step_traces(stage, residual, remat, fused):
     """The cosmos2b train step (abstract state and batch, nothing allocated) traces end to end: the next
     state has the input state's shapes and dtypes (the step donates it), the metrics are scalars
-    (``fused``: video.fused_projections, whose params are the unfused layout's; ``loop``:
-    video.block_loop, "vjp" = wam_jax.models.block_loop's uninitialised-buffer VJP)."""
+    (``fused``: video.fused_projections, whose params are the unfused layout's)."""
     import dataclasses
 
     from wam_jax.train.loop import Trainer, example_batch, select_batch
     from wam_jax.train.plan import table_spec
 
     cfg = configs.cosmos2b()
-    video = dataclasses.replace(cfg.model.video, residual_dtype=residual, fused_projections=fused, block_loop=loop)
+    video = dataclasses.replace(cfg.model.video, residual_dtype=residual, fused_projections=fused)
     cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, video=video),
                               train=dataclasses.replace(cfg.train, remat=remat),
                               mesh=dataclasses.replace(cfg.mesh, data=1, fsdp=-1, tensor=1))
     mesh = sharding.make_mesh(cfg.mesh, jax.devices()[:1])
-    if loop == "vjp":  # its buffers carry no sharding: a larger mesh is refused, naming the fix
-        import types
-
-        with pytest.raises(ValueError, match="block_loop='vjp' runs on one device only .* use block_loop='scan'"):
-            Trainer(cfg, stage, types.SimpleNamespace(size=8), table_spec(cfg, 1))
     tr = Trainer(cfg, stage, mesh, table_spec(cfg, 1))
     state = jax.eval_shape(tr.init, jax.random.PRNGKey(0))
     batch = {k: jax.ShapeDtypeStruct(v.shape, v.dtype)

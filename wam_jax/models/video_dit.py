@@ -33,7 +33,6 @@ import jax.numpy as jnp
 from jax.ad_checkpoint import checkpoint_name
 
 from wam_jax.configs import VideoDiTConfig
-from wam_jax.models.block_loop import block_loop
 from wam_jax.models.remat import LN_STATS, MATMUL_INPUT, block_policy, parse_remat
 from wam_jax.nn.attention import attention, resolve_attention_impl
 from wam_jax.nn.axes import Dense, DenseKernel
@@ -248,8 +247,6 @@ class BlockStack(nn.Module):
         if self.precompute not in PRECOMPUTE_MODES:
             raise ValueError(f"BlockStack precompute must be one of {PRECOMPUTE_MODES}, got {self.precompute!r}")
         policy = block_policy(self.remat)
-        if self.cfg.block_loop == "vjp" and not self.precompute and not self.is_initializing():
-            return self._vjp_loop(policy, x, (t_emb, adaln_lora, text, angles), (mods, text_kv))
         block = Block if policy is None else nn.remat(Block, prevent_cse=False, policy=policy)
         scanned = nn.scan(
             block,
@@ -263,18 +260,6 @@ class BlockStack(nn.Module):
         x, ys = scanned(self.cfg, self.dtype, self.impl, self.precompute, name="layers")(
             x, t_emb, adaln_lora, text, angles, mods, text_kv)
         return ys if self.precompute else x
-
-    def _vjp_loop(self, policy, x, consts: tuple, xs: tuple):
-        """The blocks through :func:`wam_jax.models.block_loop.block_loop` on the params that the scan
-        made (``layers``, stacked on axis 0): the same Block, the same numbers."""
-        block = Block(self.cfg, self.dtype, self.impl, parent=None)  # unbound: applied per slice
-
-        def block_fn(params_i, x, consts, xs_i):
-            return block.apply({"params": params_i}, x, *consts, *xs_i)[0]
-
-        params = nn.unbox(self.variables["params"]["layers"])
-        return block_loop(block_fn, params, x, consts, xs, length=self.length, policy=policy,
-                          unroll=max(1, min(self.cfg.scan_unroll, self.length)))
 
 
 def _block_stack(cfg: VideoDiTConfig, dt, impl: str, remat: str, n_run: int, initializing: bool,
@@ -350,8 +335,6 @@ class VideoDiT(nn.Module):
         if project_text_only:
             return self._text_context(text_emb)
         parse_remat(self.remat)  # a bad spec fails here, naming the grammar
-        if cfg.block_loop not in ("scan", "vjp"):
-            raise ValueError(f"video.block_loop must be 'scan' or 'vjp' (wam_jax.models.block_loop), got {cfg.block_loop!r}")
         if cfg.scan_unroll < 1:
             raise ValueError(f"video.scan_unroll must be >= 1 (1 = rolled block loop), got {cfg.scan_unroll}")
         if cfg.residual_dtype not in RESIDUAL_DTYPES:

@@ -31,8 +31,9 @@ class ServeArgs:
     # attention; default: "gemm" and "xla" on accelerators, the checkpoint config's on CPU
     vae_conv_impl: str = ""
     motion_attention: str = ""
-    # where a call's request and result live: "device", "pinned_host" or "pinned_out" (Policy.host_transfer)
-    host_transfer: str = "device"
+    # where a call's request and result live: "pinned_out" (default), "device" or "pinned_host"
+    # (Policy.host_transfer)
+    host_transfer: str = "pinned_out"
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -80,7 +80,7 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
     time per step that the device sat idle.
     ``trace_dir``: also trace two steps of each point (``wam_jax.trace_summary``) into
     ``trace_dir/NAME`` (NAME = ``REMAT_BATCH[_MODEL][_oN]``, "+" in REMAT spelt "-"; MODEL = the overridden
-    residual dtype, "fusedproj" and/or "vjploop", joined by "-"; N = the point's index when it has compiler
+    residual dtype and/or "fusedproj", joined by "-"; N = the point's index when it has compiler
     options) and add the summary (busiest ops, idle gaps) as ``result["profile"]``.
     ``param_prng_impl``: see :meth:`Trainer.init` (e.g. ``"unsafe_rbg"``: other init numbers, a much
     shorter init compile on a CPU; the step's program and its RNG are unchanged); ``params_on``: "host" draws
@@ -115,8 +115,7 @@ def bench_sweep(cfg: configs.Config, stage: int, points: list[tuple], *, devices
         pcfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, remat=remat),
                                    model=dataclasses.replace(cfg.model, video=video))
         model_tag = "-".join(([video_overrides["residual_dtype"]] if "residual_dtype" in video_overrides else [])
-                             + (["fusedproj"] if video_overrides.get("fused_projections") else [])
-                             + (["vjploop"] if video_overrides.get("block_loop") == "vjp" else []))
+                             + (["fusedproj"] if video_overrides.get("fused_projections") else []))
         name = (f"{remat.replace('+', '-')}_{b}" + (f"_{model_tag}" if model_tag else "")
                 + (f"_o{index}" if options else ""))  # a file name: "dots+attn" -> "dots-attn"
         try:
@@ -209,7 +208,6 @@ def _time_point(tr, cfg: configs.Config, stage: int, per_device_batch: int, mesh
         "stage": stage, "devices": n, "device_kind": kind, "mesh": dict(mesh.shape),
         "per_device_batch": per_device_batch, "global_batch": gb, "remat": cfg.train.remat,
         "residual_dtype": cfg.model.video.residual_dtype, "fused_projections": cfg.model.video.fused_projections,
-        "block_loop": cfg.model.video.block_loop,
         "compute_dtype": cfg.model.compute_dtype, "attention": cfg.model.video.attention,
         "compiler_options": dict(compiler_options or {}),
         "compile_s": compile_s, "step_times_s": times, "step_time_sync_s": sync_s,

@@ -104,10 +104,6 @@ class Trainer:
     def __init__(self, cfg: configs.Config, stage: int, mesh, table_spec: jax.ShapeDtypeStruct,
                  model=None):
         self.cfg, self.stage, self.mesh = cfg, stage, mesh
-        if cfg.model.video.block_loop == "vjp" and mesh.size > 1:
-            # its lax.empty buffers carry no sharding: on a mesh XLA may allocate them whole per device
-            raise ValueError(f"model.video.block_loop='vjp' runs on one device only (this mesh has {mesh.size}); "
-                             "use block_loop='scan' on a multi-device mesh (wam_jax/models/block_loop.py)")
         self.model = build_model(cfg) if model is None else model
         self.table_spec = table_spec
         ex = example_batch(cfg, 1, 2)  # host numpy
