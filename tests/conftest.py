@@ -56,10 +56,11 @@ def repo_root() -> Path:
 @pytest.fixture(scope="session")
 def fast_cpu_compile() -> dict:
     """``jax.jit(..., compiler_options=fast_cpu_compile)``: XLA:CPU at LLVM -O0 without the fusion
-    emitters, ~3x shorter compiles on 2 cores (the same jaxprs; only the emitted CPU code is less
-    optimised). For tests that compile many programs to compare their numbers with each other."""
-    return {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True,
-            "xla_cpu_use_fusion_emitters": False}
+    emitters (``fast_xla.FAST_CPU_COMPILE``), ~3x shorter compiles on 2 cores. For tests that compile
+    many programs to compare their numbers with each other."""
+    from fast_xla import FAST_CPU_COMPILE
+
+    return dict(FAST_CPU_COMPILE)
 
 
 # Tests that share session fixtures stay on one pytest-xdist worker: every file is one group, and so is

@@ -10,16 +10,14 @@ import subprocess
 import sys
 
 import pytest
+from fast_xla import FAST_XLA_FLAGS
 
-# The scripts run with XLA:CPU at LLVM -O0 without the MLIR fusion emitters (test_train_system.py's flags):
-# the tiny train step compiles ~3.5x faster (40 -> 11 s on 2 cores) and bench_infer --run.quick takes half
-# the time (48 -> 22 s). The scripts' code paths are unchanged; only the CPU code XLA emits is less optimised.
-FAST_XLA = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true "
-            "--xla_cpu_use_fusion_emitters=false")
+# The scripts run with fast_xla's XLA:CPU options (bench_infer --run.quick 48 -> 22 s on 2 cores); their
+# code paths are unchanged.
 
 
 def _run(repo_root, module: str, *args: str) -> str:
-    env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {FAST_XLA}".strip()}
+    env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {FAST_XLA_FLAGS}".strip()}
     proc = subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True, timeout=900,
                           cwd=str(repo_root), env=env)
     assert proc.returncode == 0, f"{module} failed:\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}"

@@ -16,17 +16,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fast_xla import FAST_XLA_FLAGS
 
 HERE = Path(__file__).resolve().parent
-# XLA:CPU at LLVM -O0 compiles the tiny MotionWAM step ~3x faster, and the classic (non-MLIR) fusion emitters
-# take another ~third off the step's compile; every process of a test uses the same flags, so bitwise
-# comparisons stay valid.
-FAST_XLA = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true "
-            "--xla_cpu_use_fusion_emitters=false")
 
 
 def xla_flags(n: int) -> str:
-    return f"--xla_force_host_platform_device_count={n} {FAST_XLA}"
+    # fast_xla's options in every process of a test: bitwise comparisons between them stay valid
+    return f"--xla_force_host_platform_device_count={n} {FAST_XLA_FLAGS}"
 
 
 @pytest.fixture(scope="module")
