@@ -78,22 +78,29 @@ class BenchArgs:
     flag_set_timeout_s: float = 240.0  # per subprocess of --run.xla-flag-sets
 
 
-def _stats(ms: list[float]) -> dict:
+def _stats(ms: list[float], dispatch_ms: list[float] | None = None) -> dict:
     a = np.asarray(ms, np.float64)
     med = float(np.median(a))
-    return {"median_ms": med, "p99_ms": float(np.percentile(a, 99)), "mean_ms": float(a.mean()),
-            "min_ms": float(a.min()), "n": int(a.size), "hz": 1e3 / med}
+    out = {"median_ms": med, "p99_ms": float(np.percentile(a, 99)), "mean_ms": float(a.mean()),
+           "min_ms": float(a.min()), "n": int(a.size), "hz": 1e3 / med}
+    if dispatch_ms:
+        out["dispatch_median_ms"] = float(np.median(dispatch_ms))
+    return out
 
 
 def _time(fn, args, iters: int, warmup: int, sync) -> dict:
+    """Median etc. of ``sync(fn(*args))``; ``dispatch_median_ms``: until ``fn`` returns (the host's
+    argument handling and launch; the device may still be running)."""
     for _ in range(warmup):
         sync(fn(*args))
-    ms = []
+    ms, dispatch = [], []
     for _ in range(iters):
         t = time.perf_counter()
-        sync(fn(*args))
+        out = fn(*args)
+        dispatch.append((time.perf_counter() - t) * 1e3)
+        sync(out)
         ms.append((time.perf_counter() - t) * 1e3)
-    return _stats(ms)
+    return _stats(ms, dispatch)
 
 
 def _flops(jitted, *args) -> float | None:
@@ -479,10 +486,10 @@ def bench_torch(cfg, args: BenchArgs, deadline: float) -> dict:
 def _print(res: dict) -> None:
     print(f"\ninference benchmark: config={res['config']} device={res['device']} batch={res['batch']} "
           f"dtype={res['compute_dtype']}")
-    print(f"{'measurement':<40}{'median ms':>11}{'p99 ms':>10}{'Hz':>10}{'TFLOP/s':>10}")
+    print(f"{'measurement':<40}{'median ms':>11}{'p99 ms':>10}{'Hz':>10}{'TFLOP/s':>10}{'dispatch ms':>13}")
     for name, r in res.get("jax", {}).get("timing", {}).items():
         print(f"{'jax/' + name:<40}{r['median_ms']:>11.3f}{r['p99_ms']:>10.3f}{r['hz']:>10.1f}"
-              f"{r.get('tflop_per_s', float('nan')):>10.1f}")
+              f"{r.get('tflop_per_s', float('nan')):>10.1f}{r.get('dispatch_median_ms', float('nan')):>13.3f}")
     for name, r in res.get("torch", {}).get("timing", {}).items():
         if "median_ms" in r:
             print(f"{'torch/' + name:<40}{r['median_ms']:>11.3f}{r['p99_ms']:>10.3f}{r['hz']:>10.1f}")
@@ -631,12 +638,13 @@ def run_flag_sets(preset: str, args: BenchArgs) -> dict:
             os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
             with open(args.out, "w") as f:
                 json.dump(res, f, indent=2)
-    print(f"\n{'flag set':<16}{'median ms':>11}{'p99 ms':>10}{'Hz':>9}{'compile s':>11}  XLA_FLAGS")
+    print(f"\n{'flag set':<16}{'median ms':>11}{'p99 ms':>10}{'Hz':>9}{'dispatch ms':>13}{'compile s':>11}  XLA_FLAGS")
     for name, e in res["flag_sets"].items():
         tm = e.get("timing") or {}
         failed = "" if e["rc"] == 0 else f"  (rc {e['rc']})"
         print(f"{name:<16}{tm.get('median_ms', float('nan')):>11.3f}{tm.get('p99_ms', float('nan')):>10.3f}"
-              f"{tm.get('hz', float('nan')):>9.1f}{e.get('compile_s') or float('nan'):>11.1f}  {e['xla_flags']} "
+              f"{tm.get('hz', float('nan')):>9.1f}{tm.get('dispatch_median_ms', float('nan')):>13.3f}"
+              f"{e.get('compile_s') or float('nan'):>11.1f}  {e['xla_flags']} "
               f"{e['extra_args']}{failed}")
     return res
 
