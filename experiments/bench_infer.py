@@ -74,6 +74,9 @@ class BenchArgs:
     # chunk_policy with Policy.create's kernel choices (wam.serving_kernels_config: on GPU, GEMM VAE convs
     # and XLA motion attention); --run.no-serving-kernels keeps the config's (cuDNN convs and attention)
     serving_kernels: bool = True
+    # also time chunk_policy_grouped: the same program with its params as ParamGroups arrays
+    # (Policy(group_params=True)'s call; same-shape leaves stacked, unread ones dropped)
+    grouped_params: bool = True
     xla_flag_sets: tuple[str, ...] = ()  # NAME=FLAGS: chunk_policy in one subprocess per flag set
     flag_set_timeout_s: float = 240.0  # per subprocess of --run.xla-flag-sets
 
@@ -147,6 +150,22 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
         p_model = MotionWAM(serving_kernels_config(u_cfg) if args.serving_kernels else u_cfg)
         return jax.jit(lambda p, t, kv, *a: p_model.apply({"params": p}, *a, time_cond=t, text_kv=kv,
                                                           method=MotionWAM.sample_actions))
+
+    def grouped_call(f_chunk_p, p, t, kv, frame, state, ctx, eid, key):
+        """chunk_policy with (params, time_cond, text K/V, prompt context) passed as ParamGroups arrays,
+        as Policy(group_params=True) calls it: -> (jitted fn, its args, number of argument arrays)."""
+        from wam_jax.serving.param_groups import ParamGroups, used_leaves
+
+        body = f_chunk_p.__wrapped__ if hasattr(f_chunk_p, "__wrapped__") else f_chunk_p
+
+        def fn(tree, frame, state, eid, key):
+            p, t, kv, ctx = tree
+            return body(p, t, kv, frame, state, ctx, eid, key)
+
+        tree = (p, t, kv, ctx)
+        groups = ParamGroups.of(tree, used=used_leaves(fn, tree, frame, state, eid, key))
+        f_grouped = jax.jit(lambda arrays, *a: fn(groups.unpack(arrays), *a))
+        return f_grouped, (groups.pack(tree), frame, state, eid, key), groups.num_arrays
     B = args.batch
     rs = np.random.default_rng(args.seed)
     hw = (m.wam.image_size, m.wam.image_size * m.wam.num_views)
@@ -194,6 +213,14 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
     def max_diff(x, y) -> float:
         return float(jnp.max(jnp.abs(x.astype(jnp.float32) - y.astype(jnp.float32))))
 
+    def add_grouped(f_chunk_p, chunk_f, *call_args):
+        """Register chunk_policy_grouped (grouped_call) and check it gives chunk_policy's actions."""
+        f_g, g_args, n_arrays = grouped_call(f_chunk_p, *call_args)
+        res["grouped_params"] = {"arrays": n_arrays, "leaves": len(jax.tree.leaves(call_args[:3] + call_args[5:6]))}
+        chunk_g = first_call("chunk_policy_grouped", f_g, *g_args)
+        res["grouped_params"]["max_abs_diff"] = max_diff(chunk_g, chunk_f)
+        _log(f"grouped params: {res['grouped_params']}")
+
     if args.policy_chunk_only:
         c_cfg, c_params, ctx = cache_text(m, params, rows)
         s_params = truncate_video_blocks(c_cfg, c_params)
@@ -206,6 +233,8 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
         chunk_f = first_call("chunk_policy", f_chunk_p, f_params, tc, text_kv, frame, state, ctx, eid, key)
         if not np.isfinite(np.asarray(chunk_f, np.float32)).all():
             raise RuntimeError("non-finite actions from the random-param chunk; the benchmark would time garbage")
+        if args.grouped_params:
+            add_grouped(f_chunk_p, chunk_f, f_params, tc, text_kv, frame, state, ctx, eid, key)
         return _finish(res, stages, compile_s, args, sync)
     cond = first_call("vae_encode", f_vae, params, frame)
     # text projection cached once per prompt (exact; see wam.cache_text); blocks 0..hook_block sliced once
@@ -257,6 +286,8 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
         f_chunk_p = policy_chunk_fn(c_cfg)
         chunk_f = first_call("chunk_policy", f_chunk_p, f_params, tc, text_kv, frame, state, ctx, eid, key)
         res["policy_layout_max_abs_diff"] = max_diff(chunk_f, chunk_u)
+        if args.grouped_params:
+            add_grouped(f_chunk_p, chunk_f, f_params, tc, text_kv, frame, state, ctx, eid, key)
         f_motion_t = jax.jit(lambda p, t, *a: u_model.apply(
             {"params": p}, *a, method=lambda mod, f, s, e, k: mod.motion.sample(mod.motion.context(s, f, e), k,
                                                                              time_cond=t["motion"])))
@@ -630,6 +661,10 @@ def run_flag_sets(preset: str, args: BenchArgs) -> dict:
             jx = sub.get("jax", {})
             entry["timing"] = jx.get("timing", {}).get("chunk_policy")
             entry["compile_s"] = jx.get("compile_s", {}).get("chunk_policy")
+            if "chunk_policy_grouped" in jx.get("timing", {}):  # the same program on ParamGroups arrays
+                entry["grouped"] = {"timing": jx["timing"]["chunk_policy_grouped"],
+                                    "compile_s": jx.get("compile_s", {}).get("chunk_policy_grouped"),
+                                    **jx.get("grouped_params", {})}
             entry["device"] = sub.get("device")
         res["flag_sets"][name] = entry
         med = (entry.get("timing") or {}).get("median_ms")
@@ -640,12 +675,14 @@ def run_flag_sets(preset: str, args: BenchArgs) -> dict:
                 json.dump(res, f, indent=2)
     print(f"\n{'flag set':<16}{'median ms':>11}{'p99 ms':>10}{'Hz':>9}{'dispatch ms':>13}{'compile s':>11}  XLA_FLAGS")
     for name, e in res["flag_sets"].items():
-        tm = e.get("timing") or {}
         failed = "" if e["rc"] == 0 else f"  (rc {e['rc']})"
-        print(f"{name:<16}{tm.get('median_ms', float('nan')):>11.3f}{tm.get('p99_ms', float('nan')):>10.3f}"
-              f"{tm.get('hz', float('nan')):>9.1f}{tm.get('dispatch_median_ms', float('nan')):>13.3f}"
-              f"{e.get('compile_s') or float('nan'):>11.1f}  {e['xla_flags']} "
-              f"{e['extra_args']}{failed}")
+        rows = [(name, e.get("timing") or {}, e.get("compile_s"))]
+        if "grouped" in e:
+            rows.append((f"{name}+grouped", e["grouped"]["timing"], e["grouped"].get("compile_s")))
+        for label, tm, comp in rows:
+            print(f"{label:<16}{tm.get('median_ms', float('nan')):>11.3f}{tm.get('p99_ms', float('nan')):>10.3f}"
+                  f"{tm.get('hz', float('nan')):>9.1f}{tm.get('dispatch_median_ms', float('nan')):>13.3f}"
+                  f"{comp or float('nan'):>11.1f}  {e['xla_flags']} {e['extra_args']}{failed}")
     return res
 
 

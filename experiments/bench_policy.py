@@ -46,9 +46,11 @@ class BenchArgs:
     micro_batch: int = 0  # envs per policy call inside the rollout (0 = all envs)
     # Policy.host_transfer modes timed for Policy.infer, alternating in rounds (the first is the policy's
     # mode for every other measurement; each mode is one more full-size compile, ~80 s on an H200).
-    # "pinned_host" measured the same as "device" in session 21 and is left out by default; "pinned_out"
-    # (Policy's default) was 0.46 ms faster than "device" on an H100 in session 24.
-    host_transfers: tuple[str, ...] = ("pinned_out", "device")
+    # "MODE+tree" = that mode with Policy(group_params=False): the params passed as the tree's ~470
+    # arrays instead of ParamGroups arrays. "pinned_host" measured the same as "device" in session 21
+    # and is left out by default; "pinned_out" (Policy's default) was 0.46 ms faster than "device" on an
+    # H100 in session 24.
+    host_transfers: tuple[str, ...] = ("pinned_out", "pinned_out+tree")
     rounds: int = 2
     profile_host: bool = True  # cProfile one more round of Policy.infer (first mode): the host's share
     out: str = "runs/bench_policy.json"
@@ -131,8 +133,15 @@ def run_policy_bench(cfg, out: str | None = None, args: BenchArgs = BenchArgs())
             failed[mode] = f"{type(e).__name__}: {e}"[:600]
             print(f"[bench_policy] host_transfer {mode!r} failed, dropped: {failed[mode]}", flush=True)
 
+    def set_mode(mode: str) -> None:  # "pinned_out" / "pinned_out+tree" (see BenchArgs.host_transfers)
+        transfer, _, grouping = mode.partition("+")
+        if grouping not in ("", "tree"):
+            raise ValueError(f"--run.host-transfers entry {mode!r}: expected MODE or MODE+tree")
+        policy.host_transfer = transfer
+        policy.group_params = grouping != "tree"
+
     for mode in reversed(args.host_transfers):  # ends on the first mode: the one every later call uses
-        policy.host_transfer = mode
+        set_mode(mode)
         sizes = [1, args.max_batch] if mode == args.host_transfers[0] else [1]
         guarded(mode, lambda m=mode, sz=sizes: res["compile_s"].update(
             {f"{m}/{k}": v for k, v in policy.warmup(sz).items()}))
@@ -140,18 +149,27 @@ def run_policy_bench(cfg, out: str | None = None, args: BenchArgs = BenchArgs())
 
     # in-process, one observation, per host-transfer mode in alternating rounds (drift shows)
     obs = [_obs(policy, rng) for _ in range(args.iters + args.warmup)]
-    by_mode = {m: {"lat": [], "pack_ms": [], "compute_ms": [], "d2h_ms": []} for m in args.host_transfers}
+    parts = ("prepare_ms", "pre_ms", "pack_ms", "compute_ms", "d2h_ms", "post_ms")
+    by_mode = {m: {"lat": [], **{k: [] for k in parts}} for m in args.host_transfers}
 
     def measure(mode: str) -> None:
-        policy.host_transfer = mode
+        # Policy.infer(o) is run_batch([prepare(o)])[0]; timed in its parts: prepare_ms (validation, the
+        # state transform), run_batch's own policy_timing (pre/pack/compute/d2h), post_ms (the rest of
+        # run_batch: the output split and FSQ rounding)
+        set_mode(mode)
         for i, o in enumerate(obs):
             t = time.perf_counter()
-            r = policy.infer(o)
-            dt = (time.perf_counter() - t) * 1e3
+            prep = policy.prepare(o)
+            t1 = time.perf_counter()
+            r = policy.run_batch([prep])[0]
+            t2 = time.perf_counter()
             if i >= args.warmup:
-                by_mode[mode]["lat"].append(dt)
-                for k in ("pack_ms", "compute_ms", "d2h_ms"):
-                    by_mode[mode][k].append(r["policy_timing"][k])
+                pt = r["policy_timing"]
+                by_mode[mode]["lat"].append((t2 - t) * 1e3)
+                by_mode[mode]["prepare_ms"].append((t1 - t) * 1e3)
+                by_mode[mode]["post_ms"].append((t2 - t1) * 1e3 - pt["pre_ms"] - pt["infer_ms"])
+                for k in ("pre_ms", "pack_ms", "compute_ms", "d2h_ms"):
+                    by_mode[mode][k].append(pt[k])
 
     for _ in range(max(1, args.rounds)):
         for mode in args.host_transfers:
@@ -160,8 +178,9 @@ def run_policy_bench(cfg, out: str | None = None, args: BenchArgs = BenchArgs())
         m: {"error": failed[m]} if m in failed else
         {**_stats(v["lat"]), **{k: float(np.median(x)) for k, x in v.items() if k != "lat"}}
         for m, v in by_mode.items()}
-    policy.host_transfer = args.host_transfers[0]
-    res["infer"] = {**res["infer_by_host_transfer"][policy.host_transfer], "host_transfer": policy.host_transfer}
+    set_mode(args.host_transfers[0])
+    res["infer"] = {**res["infer_by_host_transfer"][args.host_transfers[0]], "host_transfer": policy.host_transfer,
+                    "group_params": policy.group_params}
     if args.profile_host:
         res["infer_host_profile"] = _host_profile(lambda: [policy.infer(o) for o in obs])
     res["transfer"] = transfer_bench(policy.image_shape, policy.state_dim, policy.horizon, policy.action_dim,
@@ -336,9 +355,12 @@ def _print(res: dict) -> None:
         rows.append(("WebSocket round trip (loopback)", res["websocket"]))
     for name, r in rows:
         print(f"{name:<34}{r['median_ms']:>11.2f}{r['p99_ms']:>10.2f}{r['hz']:>10.1f}")
-    i = res["infer"]
-    print(f"infer breakdown (median): pack {i['pack_ms']:.3f} ms, compute {i['compute_ms']:.2f} ms, "
-          f"d2h {i['d2h_ms']:.3f} ms; batch {res['infer_batch']['obs_per_s']:.1f} obs/s")
+    for m, i in res["infer_by_host_transfer"].items():
+        if "error" not in i:
+            print(f"infer breakdown, {m} (medians, ms): prepare {i['prepare_ms']:.3f}, pre {i['pre_ms']:.3f}, "
+                  f"pack {i['pack_ms']:.3f}, compute {i['compute_ms']:.2f}, d2h {i['d2h_ms']:.3f}, "
+                  f"post {i['post_ms']:.3f}")
+    print(f"batch: {res['infer_batch']['obs_per_s']:.1f} obs/s")
     for r in res.get("infer_host_profile", [])[:8]:
         print(f"host profile: {r['tottime_ms']:8.2f} ms own, {r['cumtime_ms']:8.2f} ms cum, {r['calls']:5d} calls  "
               f"{r['function']}")

@@ -31,15 +31,20 @@ def test_bench_infer_quick_runs_and_its_layouts_agree(tmp_path, repo_root):
     r = json.loads(out.read_text())
     timing = r["jax"]["timing"]
     for name in ("vae_encode", "video_hooked_unrolled", "motion_4steps", "chunk_serving_unrolled", "chunk_time_cond",
-                 "chunk_policy"):
-        assert timing[name]["median_ms"] > 0, name
+                 "chunk_policy", "chunk_policy_grouped"):
+        assert timing[name]["median_ms"] > 0 and timing[name]["dispatch_median_ms"] > 0, name
+    # the policy's program with its params as ParamGroups arrays: the same actions bit for bit, far fewer arrays
+    g = r["jax"]["grouped_params"]
+    assert g["max_abs_diff"] == 0.0 and g["arrays"] < g["leaves"] / 2, g
     # the serving layouts (time-conditioned motion steps, the policy's packed request) are the same function
     assert r["jax"]["time_cond_max_abs_diff"] < 1e-4
     assert r["jax"]["policy_layout_max_abs_diff"] < 1e-4
     assert r["policy"]["infer"]["median_ms"] > 0
-    # Policy.infer timed in each default host-transfer mode, and the transfer rows of the trivial program
+    # Policy.infer timed in each default mode (grouped params, and the params tree), and the transfer rows
+    # of the trivial program
     assert {m: v["median_ms"] > 0 for m, v in r["policy"]["infer_by_host_transfer"].items()} == {
-        "device": True, "pinned_out": True}
+        "pinned_out": True, "pinned_out+tree": True}
+    assert r["policy"]["infer"]["group_params"] is True
     assert r["policy"]["transfer"]["packed_numpy_arg/pinned_out+asarray"]["median_ms"] > 0
     assert "n/a" in r["goal"] and "goal >= 100 Hz" in stdout  # the goal is never claimed off its card
 

@@ -52,6 +52,7 @@ from wam_jax import motion_tokens as mt
 from wam_jax.configs import Config
 from wam_jax.serving.chunking import ChunkExecutor, ensemble_weights
 from wam_jax.serving.packing import PackedLayout
+from wam_jax.serving.param_groups import ParamGroups, used_leaves
 from wam_jax.serving.protocol import BAD_REQUEST, UNKNOWN_PROMPT, RequestError, check_array, check_prompt
 
 __all__ = ["Policy", "load_policy", "action_affine", "state_transform_jax", "ChunkExecutor", "ensemble_weights", "bucket_size"]
@@ -121,12 +122,16 @@ DEFAULT_HOST_TRANSFER = "pinned_out"
 
 def _sample_packed(model_cfg, layout: PackedLayout, to_device, params: dict, packed: jax.Array) -> jax.Array:
     """:func:`_sample` on one packed input buffer (see ``wam_jax.serving.packing``); ``to_device``: a
-    sharding to move the buffer to first (it arrives in host memory), or None."""
+    sharding to move the buffer to first (it arrives in host memory), or None.
+
+    -> (B, H, action_dim + 64): the actions, then their 64 motion-token values rounded to the FSQ grid
+    (``motion_tokens.quantize``, exact) so the host only slices the result."""
     if to_device is not None:
         packed = jax.device_put(packed, to_device)
     obs = layout.unpack(packed)
     rng = obs.pop("rng")
-    return _sample(model_cfg, params, obs, rng)
+    actions = _sample(model_cfg, params, obs, rng)
+    return jnp.concatenate([actions, mt.quantize(actions[..., mt.TOKEN_SLICE])], axis=-1)
 
 
 def host_transfer_shardings(host_transfer: str, device=None):
@@ -144,11 +149,21 @@ def host_transfer_shardings(host_transfer: str, device=None):
     return host, jax.sharding.SingleDeviceSharding(d, memory_kind="device"), host
 
 
+def _sample_grouped(model_cfg, layout: PackedLayout, to_device, groups: ParamGroups, arrays, packed):
+    """:func:`_sample_packed` with the params as :class:`ParamGroups` arrays."""
+    return _sample_packed(model_cfg, layout, to_device, groups.unpack(arrays), packed)
+
+
 @functools.lru_cache(maxsize=32)
-def _jitted_sample_packed(model_cfg, layout: PackedLayout, host_transfer: str = "device"):
-    """One jitted packed-input sample function per (inference ModelConfig, request layout, host transfer)."""
+def _jitted_sample_packed(model_cfg, layout: PackedLayout, host_transfer: str = "device",
+                          groups: ParamGroups | None = None):
+    """One jitted packed-input sample function per (inference ModelConfig, request layout, host transfer,
+    param grouping); with ``groups`` it takes ``groups.pack(params)`` instead of the params tree."""
     _, on_device, result = host_transfer_shardings(host_transfer)
-    fn = functools.partial(_sample_packed, model_cfg, layout, on_device)
+    if groups is None:
+        fn = functools.partial(_sample_packed, model_cfg, layout, on_device)
+    else:
+        fn = functools.partial(_sample_grouped, model_cfg, layout, on_device, groups)
     return jax.jit(fn) if result is None else jax.jit(fn, out_shardings=result)
 
 
@@ -187,12 +202,16 @@ class Policy:
         default: only the result copied by the program, 0.46 ms less per call on an H100). The same
         numbers; only the fixed cost per call differs. May be changed between calls (each mode compiles
         once).
+      group_params: pass :meth:`run_batch`'s device call the params as ``ParamGroups`` arrays (same-shape
+        leaves stacked, unread leaves dropped; ``wam_jax.serving.param_groups``) instead of the ~470
+        arrays of the tree: the same numbers with less host work per call. Costs one extra copy of the
+        small leaves; :meth:`sample_fn` users keep the tree (:attr:`params`).
     """
 
     def __init__(self, cfg: Config, params: dict, prompts: Sequence[str], *, embodiment_id: int = 0,
                  state_fn=None, state_fn_jax=None, raw_state_dim: int | None = None, max_batch: int = 8,
                  seed: int = 0, metadata: dict | None = None, model_cfg=None,
-                 host_transfer: str = DEFAULT_HOST_TRANSFER):
+                 host_transfer: str = DEFAULT_HOST_TRANSFER, group_params: bool = True):
         from wam_jax.models.wam import MotionWAM
 
         missing = {"model", "prompts", "action_scale", "action_offset"} - set(params)
@@ -218,7 +237,8 @@ class Policy:
         w = cfg.model.wam
         self.image_shape = (w.image_size, w.image_size * w.num_views, 3)
         self.horizon, self.action_dim, self.state_dim = m.horizon, m.action_dim, m.state_dim
-        self.params = jax.device_put(params)
+        self.group_params = bool(group_params)
+        self.params = params  # device_put by the setter, which also drops the grouped copy
         # the per-call key is made on the host (a raw threefry key [seed, call counter]): no device
         # dispatch of its own before each chunk
         self._seed = np.uint32(seed & 0xFFFFFFFF)
@@ -229,6 +249,31 @@ class Policy:
         self._device_lock = threading.Lock()  # one device call at a time, whoever calls (never interleaved)
         self._extra_metadata = dict(metadata or {})
         self.host_transfer = host_transfer  # validated by the setter
+
+    @property
+    def params(self) -> dict:
+        """The :meth:`sample_fn` params (device arrays). Assigning new ones (e.g. another checkpoint of
+        the same shapes) re-groups them at the next call."""
+        return self._params
+
+    @params.setter
+    def params(self, params: dict) -> None:
+        self._params = jax.device_put(params)
+        self._grouped = None  # (ParamGroups, arrays) for run_batch, rebuilt from these params when needed
+
+    def _call_params(self, layout: PackedLayout):
+        """``(groups, arrays)`` for :meth:`run_batch`'s device call: with ``group_params``, the params as
+        :class:`ParamGroups` arrays (built once per params; ~470 argument arrays -> far fewer), else
+        ``(None, params)``."""
+        if not self.group_params:
+            return None, self._params
+        if self._grouped is None:
+            on_device = host_transfer_shardings(self.host_transfer)[1]
+            fn = functools.partial(_sample_packed, self.model_cfg, layout, on_device)
+            packed = jax.ShapeDtypeStruct((layout.nbytes,), jnp.uint8)
+            groups = ParamGroups.of(self._params, used=used_leaves(fn, self._params, packed))
+            self._grouped = (groups, groups.pack(self._params))
+        return self._grouped
 
     @property
     def host_transfer(self) -> str:
@@ -445,13 +490,15 @@ class Policy:
         """Run prepared observations as ONE device call (padded to a power of two); blocks until the
         results are on the host. Returns one output dict per item (see :meth:`infer`).
 
-        ``policy_timing``: ``infer_ms`` the whole call; ``pack_ms`` packing the request's arrays and key
+        ``policy_timing``: ``infer_ms`` the whole call (from packing to host numpy); ``pre_ms`` the host
+        work before it (stacking the rows, finding the compiled program); ``pack_ms`` packing the request's arrays and key
         into one buffer (``request_layout``; with ``host_transfer="pinned_host"`` also its copy into
         pinned host memory); ``compute_ms`` the jitted call until its result is ready
         (the request's copy, the dispatch and the program); ``d2h_ms`` the result to host numpy (its copy
         is started as soon as the result exists; with ``host_transfer`` "pinned_host" or "pinned_out"
         the program wrote it to host memory already).
         """
+        t_start = time.perf_counter()
         n = len(items)
         b = bucket_size(n, self.max_batch)
         pad = [items[-1]] * (b - n)
@@ -463,7 +510,8 @@ class Policy:
             "embodiment_id": np.asarray([r.embodiment_id for r in rows], np.int32),
         }
         layout = request_layout(self.image_shape, self.state_dim, b)
-        fn = _jitted_sample_packed(self.model_cfg, layout, self.host_transfer)
+        groups, call_params = self._call_params(layout)
+        fn = _jitted_sample_packed(self.model_cfg, layout, self.host_transfer, groups)
         with self._device_lock:
             t0 = time.perf_counter()
             # ONE buffer for the whole request (each array would be a transfer of its own)
@@ -474,22 +522,23 @@ class Policy:
                 # (jax's fast path) and the program rejected it
                 packed = jax.device_put(packed, self._request_sharding)
             t1 = time.perf_counter()
-            out = fn(self.params, packed)
+            out = fn(call_params, packed)
             out.copy_to_host_async()
             out = jax.block_until_ready(out)
             t2 = time.perf_counter()
-            actions = np.asarray(out)[:n]
+            result = np.array(out)[:n]  # one writable host copy; the outputs are views of it
             t3 = time.perf_counter()
         timing = {"infer_ms": (t3 - t0) * 1e3, "pack_ms": (t1 - t0) * 1e3, "compute_ms": (t2 - t1) * 1e3,
-                  "d2h_ms": (t3 - t2) * 1e3, "batch_size": b}
-        return [self._outputs(a, timing) for a in actions]
+                  "d2h_ms": (t3 - t2) * 1e3, "pre_ms": (t0 - t_start) * 1e3, "batch_size": b}
+        return [self._outputs(r, timing) for r in result]
 
-    def _outputs(self, actions: np.ndarray, timing: dict) -> dict:
-        tokens, grippers = mt.split_action(actions[:, : mt.ACTION_DIM])
+    def _outputs(self, row: np.ndarray, timing: dict) -> dict:
+        """One row (H, action_dim + 64) of the device result (:func:`_sample_packed`) -> the output dict."""
+        actions = row[:, : self.action_dim]
         return {
-            "actions": actions.astype(np.float32),
-            "motion_tokens": np.asarray(mt.quantize(tokens), np.float32),
-            "grippers": np.asarray(grippers, np.float32),
+            "actions": actions,
+            "motion_tokens": row[:, self.action_dim:].reshape(self.horizon, mt.NUM_TOKENS, mt.TOKEN_DIM),
+            "grippers": actions[:, mt.GRIPPER_SLICE],
             "policy_timing": dict(timing),
         }
 

@@ -186,16 +186,45 @@ def test_infer_is_sample_fn_on_one_packed_transfer(policy):
     out = wam_policy._jitted_sample_packed(policy.model_cfg, layout, "pinned_out")(
         policy.params, layout.pack({**one, "rng": key}))
     assert out.sharding.memory_kind == "pinned_host"
-    np.testing.assert_array_equal(np.asarray(out)[0], got)
+    # the device result: the actions, then their token values rounded on the device (infer's motion_tokens)
+    np.testing.assert_array_equal(np.asarray(out)[0, :, : policy.action_dim], got)
+    np.testing.assert_array_equal(np.asarray(out)[0, :, policy.action_dim:], mt.quantize(got[:, mt.TOKEN_SLICE]))
     request, _, _ = wam_policy.host_transfer_shardings("pinned_host")
     buf = jax.device_put(layout.pack({**one, "rng": key}), request)  # as run_batch places it
     out = wam_policy._jitted_sample_packed(policy.model_cfg, layout, "pinned_host")(policy.params, buf)
     assert buf.sharding.memory_kind == out.sharding.memory_kind == "pinned_host"
-    np.testing.assert_array_equal(np.asarray(out)[0], got)
+    np.testing.assert_array_equal(np.asarray(out)[0, :, : policy.action_dim], got)
     with pytest.raises(ValueError, match="host_transfer must be one of"):
         policy.host_transfer = "pinned"
     # the serving params carry the VAE encoder only (the policy never decodes)
     assert set(policy.params["model"]["vae"]) == {"encoder", "quant_conv"}
+
+
+def test_grouped_params_call_is_exact_and_follows_new_params(policy):
+    """run_batch's call takes the params as ParamGroups arrays (far fewer than the tree's leaves) and
+    gives the tree call's chunk bit for bit; assigning new params re-groups them (never a stale copy)."""
+    rs = np.random.default_rng(12)
+    obs = {"image": rs.integers(0, 256, policy.image_shape, dtype=np.uint8), "state": _raw_state(rs),
+           "prompt": PROMPTS[1]}
+    assert policy.group_params
+    got = policy.infer(obs)["actions"]
+    groups, arrays = policy._grouped
+    n_leaves = len(jax.tree.leaves(policy.params))
+    assert len(arrays) == groups.num_arrays < n_leaves / 2, (groups.num_arrays, n_leaves)
+    policy.group_params = False
+    try:
+        policy._calls -= 1
+        np.testing.assert_array_equal(policy.infer(obs)["actions"], got)
+    finally:
+        policy.group_params = True
+    old = policy.params
+    try:
+        policy.params = {**old, "action_offset": np.asarray(old["action_offset"]) + 1.0}
+        assert policy._grouped is None
+        policy._calls -= 1  # the same call key again
+        np.testing.assert_allclose(policy.infer(obs)["actions"], got + 1.0, rtol=0, atol=1e-5)
+    finally:
+        policy.params = old
 
 
 def test_packed_layout_round_trips_bits_and_names_bad_fields():
