@@ -69,7 +69,7 @@ def random_policy(cfg, *, max_batch: int = 4, seed: int = 0, prompts=("benchmark
     import jax.numpy as jnp
 
     from wam_jax.models.wam import MotionWAM, dummy_batch, dummy_prompt_rows, random_init
-    from wam_jax.policy import Policy, state_transform_jax
+    from wam_jax.policy import Policy, state_transform_host, state_transform_jax
 
     model = MotionWAM(cfg.model)
     batch = jax.tree.map(jnp.asarray, dummy_batch(cfg.model, 1, stage=2, seed=seed))
@@ -89,7 +89,7 @@ def random_policy(cfg, *, max_batch: int = 4, seed: int = 0, prompts=("benchmark
     ones = {key: {"min": -np.ones(spec.raw_state_dim), "max": np.ones(spec.raw_state_dim)}}
     return Policy.create(cfg, params, list(prompts), table, max_batch=max_batch, seed=seed,
                          embodiment_id=spec.slot if spec.slot < m.num_embodiments else 0,
-                         state_fn=lambda raw: spec.normalize_state({key: raw}, ones)[0],
+                         state_fn=state_transform_host(spec, ones),
                          state_fn_jax=state_transform_jax(spec, ones), raw_state_dim=spec.raw_state_dim)
 
 

@@ -260,6 +260,10 @@ class Policy:
     def params(self, params: dict) -> None:
         self._params = jax.device_put(params)
         self._grouped = None  # (ParamGroups, arrays) for run_batch, rebuilt from these params when needed
+        # run_batch's (layout, jitted fn, call params) per (batch, host_transfer, group_params): looked up
+        # by a small tuple, not through the lru_caches keyed on the config, layout and ParamGroups, whose
+        # hashing cost ~0.1-0.2 ms per call (bench_policy "pre", H100 host and dev CPU)
+        self._call_cache = {}
 
     def _call_params(self, layout: PackedLayout):
         """``(groups, arrays)`` for :meth:`run_batch`'s device call: with ``group_params``, the params as
@@ -274,6 +278,17 @@ class Policy:
             groups = ParamGroups.of(self._params, used=used_leaves(fn, self._params, packed))
             self._grouped = (groups, groups.pack(self._params))
         return self._grouped
+
+    def _call_for(self, batch: int):
+        """``(request layout, jitted fn, its params argument)`` of a ``batch``-row device call."""
+        key = (batch, self._host_transfer, self.group_params)
+        hit = self._call_cache.get(key)
+        if hit is None:
+            layout = request_layout(self.image_shape, self.state_dim, batch)
+            groups, call_params = self._call_params(layout)
+            fn = _jitted_sample_packed(self.model_cfg, layout, self._host_transfer, groups)
+            hit = self._call_cache[key] = (layout, fn, call_params)
+        return hit
 
     @property
     def host_transfer(self) -> str:
@@ -503,15 +518,14 @@ class Policy:
         b = bucket_size(n, self.max_batch)
         pad = [items[-1]] * (b - n)
         rows = list(items) + pad
+        one = b == 1  # a view instead of np.stack's copy (~30 us each on the H100 host)
         host = {
-            "image": np.stack([r.image for r in rows]),
-            "state": np.stack([r.state for r in rows]),
+            "image": rows[0].image[None] if one else np.stack([r.image for r in rows]),
+            "state": rows[0].state[None] if one else np.stack([r.state for r in rows]),
             "prompt_id": np.asarray([r.prompt_id for r in rows], np.int32),
             "embodiment_id": np.asarray([r.embodiment_id for r in rows], np.int32),
         }
-        layout = request_layout(self.image_shape, self.state_dim, b)
-        groups, call_params = self._call_params(layout)
-        fn = _jitted_sample_packed(self.model_cfg, layout, self.host_transfer, groups)
+        layout, fn, call_params = self._call_for(b)
         with self._device_lock:
             t0 = time.perf_counter()
             # ONE buffer for the whole request (each array would be a transfer of its own)
@@ -523,7 +537,8 @@ class Policy:
                 packed = jax.device_put(packed, self._request_sharding)
             t1 = time.perf_counter()
             out = fn(call_params, packed)
-            out.copy_to_host_async()
+            if self._host_transfer == "device":  # start the fetch as soon as the result exists; the
+                out.copy_to_host_async()  # other modes' programs write it to pinned host memory
             out = jax.block_until_ready(out)
             t2 = time.perf_counter()
             result = np.array(out)[:n]  # one writable host copy; the outputs are views of it
@@ -570,6 +585,16 @@ class Policy:
     def chunk_executor(self, exec_steps: int, **kw) -> ChunkExecutor:
         """A per-control-step policy executing ``exec_steps`` of each chunk (see ``ChunkExecutor``)."""
         return ChunkExecutor(self.infer, exec_steps, **kw)
+
+
+def state_transform_host(spec, stats: dict):
+    """The data pipeline's ``spec.normalize_state`` for a single-column spec as a host function with the
+    stats parsed once: raw (..., raw_dim) -> normalised padded (..., state_dim) f32 (``Policy.state_fn``)."""
+    if len(spec.state_keys) != 1:
+        raise ValueError(f"embodiment {spec.name}: raw state comes from {len(spec.state_keys)} columns "
+                         f"{spec.state_keys}; Policy.state_fn takes one raw vector")
+    key, normalize = spec.state_keys[0], spec.state_normalizer(stats)
+    return lambda raw: normalize({key: raw})
 
 
 def state_transform_jax(spec, stats: dict):
@@ -702,12 +727,8 @@ def load_policy(checkpoint_dir: str, *, embodiment: str | None = None, max_batch
     stats = stats_by_emb[name]
     state_fn, raw_dim = None, None
     if len(spec.state_keys) == 1:
-        key = spec.state_keys[0]
         raw_dim = spec.raw_state_dim
-
-        def state_fn(raw: np.ndarray, spec=spec, key=key, stats=stats) -> np.ndarray:
-            return spec.normalize_state({key: raw}, stats)[0]
-
+        state_fn = state_transform_host(spec, stats)
         state_fn_jax = state_transform_jax(spec, stats)
     else:
         state_fn_jax = None

@@ -75,6 +75,49 @@ def test_q01_q99_and_constant_dims():
     assert not a[:, 1].any()  # max == min -> 0
 
 
+def _part_by_part(parts, columns, stats, dim):
+    """Reference: each part on its own, in float64 (the definition compile_forward merges segments of)."""
+    pieces = []
+    for p in parts:
+        x = np.asarray(columns[p.key], np.float64)[..., p.start:p.end]
+        if p.norm == "sincos":
+            pieces.append(np.concatenate([np.sin(x), np.cos(x)], -1))
+        elif p.norm == "none":
+            pieces.append(x)
+        else:
+            lo_k, hi_k = ("min", "max") if p.norm == "min_max" else ("q01", "q99")
+            lo = np.asarray(getattr(stats[p.key], lo_k), np.float64)[p.start:p.end]
+            rng = np.asarray(getattr(stats[p.key], hi_k), np.float64)[p.start:p.end] - lo
+            pieces.append(np.where(rng > 1e-8, 2.0 * (x - lo) / np.where(rng > 1e-8, rng, 1.0) - 1.0, 0.0))
+    cat = np.concatenate(pieces, -1)
+    out = np.zeros((*cat.shape[:-1], dim), np.float32)
+    out[..., : cat.shape[-1]] = cat
+    return out
+
+
+def test_compiled_normalizer_is_the_part_by_part_transform_bit_for_bit():
+    # adjacent min_max parts of one column merge into one segment, sincos parts never do, a second column
+    # interleaves; a constant dim maps to 0
+    parts = (Part("s", 0, 3, "sincos"), Part("s", 3, 5, "sincos"), Part("s", 5, 7, "min_max"),
+             Part("s", 7, 9, "min_max"), Part("t", 0, 2, "none"), Part("s", 9, 12, "min_max"))
+    spec = EmbodimentSpec("t_seg", 9, state=parts, action=(Part("a", 0, 2, "min_max"),))
+    rng = np.random.default_rng(3)
+    s_data = rng.normal(size=(200, 12))
+    s_data[:, 8] = 2.5  # constant
+    stats = {"s": _stats(s_data), "t": _stats(rng.normal(size=(200, 2)))}
+    columns = {"s": s_data[:5], "t": rng.normal(size=(5, 2))}
+    ref = _part_by_part(parts, columns, stats, spec.state_dim)
+    got = spec.state_normalizer(stats)(columns)
+    assert got.dtype == np.float32 and np.array_equal(got, ref)
+    assert np.array_equal(spec.normalize_state(columns, stats)[0], ref) and not got[:, 13].any()  # s[8]
+    one = {k: v[2] for k, v in columns.items()}  # one row, as a server sees it
+    assert np.array_equal(spec.state_normalizer(stats)(one), ref[2])
+    with pytest.raises(ValueError, match=r"column 's' has 10 dims, part .* needs \[9, 12\)"):
+        spec.state_normalizer(stats)({"s": s_data[0, :10], "t": columns["t"][0]})
+    with pytest.raises(KeyError, match="state column 't' missing"):
+        spec.state_normalizer(stats)({"s": s_data[0]})
+
+
 def test_registry_errors():
     with pytest.raises(KeyError, match="unknown embodiment 'nope'"):
         get_embodiment("nope")

@@ -129,6 +129,11 @@ class EmbodimentSpec:
         """``columns[key]`` (..., raw) -> (state (..., state_dim) f32, mask (state_dim,) bool)."""
         return _forward(self.state, columns, stats, self.state_dim, self.name, "state"), self.state_mask()
 
+    def state_normalizer(self, stats: dict):
+        """:meth:`normalize_state`'s state with ``stats`` read once: -> ``fn(columns) -> (..., state_dim)
+        f32`` (the same numbers; for a server, which normalises one request at a time)."""
+        return compile_forward(self.state, stats, self.state_dim, self.name, "state")
+
     def normalize_actions(self, columns: dict[str, np.ndarray], stats: dict) -> tuple[np.ndarray, np.ndarray]:
         """``columns[key]`` (..., H, raw) -> (actions (..., H, action_dim) f32, mask (H, action_dim) bool)."""
         out = _forward(self.action, columns, stats, self.action_dim, self.name, "action")
@@ -154,32 +159,64 @@ def _key_stats(stats: dict, key: str, part: Part, spec_name: str, what: str):
 
 
 def _forward(parts, columns, stats, dim, spec_name, what) -> np.ndarray:
-    pieces = []
-    lead = None
+    return compile_forward(parts, stats, dim, spec_name, what)(columns)
+
+
+def compile_forward(parts, stats, dim, spec_name, what):
+    """The normalisation of ``parts`` with its stats read once: -> ``fn(columns) -> (..., dim) f32``.
+
+    What ``normalize_state`` / ``normalize_actions`` run; a server keeps the returned fn, so a request
+    does not parse the stats again (``Policy.state_fn``). Adjacent affine parts of one column run as one
+    segment and each column is converted once: elementwise, so the same numbers as part by part."""
+    needs: dict[str, Part] = {}  # column -> the part reaching furthest into it (the shape check)
+    segments: list[list] = []  # [key, start, end, norm, lo, safe_rng, ok]; affine norms carry stats
     for p in parts:
-        if p.key not in columns:
-            raise KeyError(f"embodiment {spec_name}: {what} column {p.key!r} missing (got {sorted(columns)})")
-        x = np.asarray(columns[p.key], np.float64)
-        if x.shape[-1] < p.end:
-            raise ValueError(f"embodiment {spec_name}: {what} column {p.key!r} has {x.shape[-1]} dims, part "
-                             f"{p.name or p.key} needs [{p.start}, {p.end}); the dataset does not match the spec")
-        x = x[..., p.start:p.end]
-        lead = x.shape[:-1]
-        if p.norm == "sincos":
-            y = np.concatenate([np.sin(x), np.cos(x)], -1)
-        elif p.norm == "none":
-            y = x
+        if p.key not in needs or p.end > needs[p.key].end:
+            needs[p.key] = p
+        if p.norm in ("sincos", "none"):
+            lo = safe = ok = None
         else:
             lo, hi = _key_stats(stats, p.key, p, spec_name, what)
             rng = hi - lo
-            ok = rng > 1e-8
-            y = np.where(ok, 2.0 * (x - lo) / np.where(ok, rng, 1.0) - 1.0, 0.0)
-        pieces.append(y)
-    out = np.zeros((*lead, dim), np.float32) if lead is not None else np.zeros((dim,), np.float32)
-    if pieces:
+            ok = rng > 1e-8  # a constant dim maps to 0
+            safe = np.where(ok, rng, 1.0)
+        prev = segments[-1] if segments else None
+        if (prev is not None and prev[0] == p.key and prev[2] == p.start and prev[3] == p.norm
+                and p.norm != "sincos"):  # sincos stays per part: its output is [sin(x), cos(x)]
+            prev[2] = p.end
+            if lo is not None:
+                prev[4:7] = [np.concatenate([prev[4], lo]), np.concatenate([prev[5], safe]),
+                             np.concatenate([prev[6], ok])]
+        else:
+            segments.append([p.key, p.start, p.end, p.norm, lo, safe, ok])
+
+    def fn(columns) -> np.ndarray:
+        xs = {}
+        for key, p in needs.items():
+            if key not in columns:
+                raise KeyError(f"embodiment {spec_name}: {what} column {key!r} missing (got {sorted(columns)})")
+            x = np.asarray(columns[key], np.float64)
+            if x.shape[-1] < p.end:
+                raise ValueError(f"embodiment {spec_name}: {what} column {key!r} has {x.shape[-1]} dims, part "
+                                 f"{p.name or key} needs [{p.start}, {p.end}); the dataset does not match the spec")
+            xs[key] = x
+        pieces = []
+        for key, start, stop, norm, lo, safe_rng, ok in segments:
+            x = xs[key][..., start:stop]
+            if norm == "sincos":
+                pieces.append(np.concatenate([np.sin(x), np.cos(x)], -1))
+            elif norm == "none":
+                pieces.append(x)
+            else:
+                pieces.append(np.where(ok, 2.0 * (x - lo) / safe_rng - 1.0, 0.0))
+        if not pieces:
+            return np.zeros((dim,), np.float32)
         cat = np.concatenate(pieces, -1)
+        out = np.zeros((*cat.shape[:-1], dim), np.float32)
         out[..., : cat.shape[-1]] = cat
-    return out
+        return out
+
+    return fn
 
 
 def _inverse(parts, y: np.ndarray, stats, spec_name) -> np.ndarray:
