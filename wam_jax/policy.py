@@ -204,8 +204,10 @@ class Policy:
         once).
       group_params: pass :meth:`run_batch`'s device call the params as ``ParamGroups`` arrays (same-shape
         leaves stacked, unread leaves dropped; ``wam_jax.serving.param_groups``) instead of the ~470
-        arrays of the tree: the same numbers with less host work per call. Costs one extra copy of the
-        small leaves; :meth:`sample_fn` users keep the tree (:attr:`params`).
+        arrays of the tree: the same function with less host work per call (~2 us per argument array on
+        an H100 host; session 25: ``infer`` 10.69 against 11.39 ms). Bit-identical on CPU; on a GPU the
+        differently compiled program may round bf16 differently (0.027 max on random weights). Costs one
+        extra copy of the small leaves; :meth:`sample_fn` users keep the tree (:attr:`params`).
     """
 
     def __init__(self, cfg: Config, params: dict, prompts: Sequence[str], *, embodiment_id: int = 0,
