@@ -155,7 +155,7 @@ def run_policy_bench(cfg, out: str | None = None, args: BenchArgs = BenchArgs())
     def measure(mode: str) -> None:
         # Policy.infer(o) is run_batch([prepare(o)])[0]; timed in its parts: prepare_ms (validation, the
         # state transform), run_batch's own policy_timing (pre/pack/compute/d2h), post_ms (the rest of
-        # run_batch: the output split and FSQ rounding)
+        # run_batch: the output dicts, views of one host copy; the FSQ rounding runs on device)
         set_mode(mode)
         for i, o in enumerate(obs):
             t = time.perf_counter()
