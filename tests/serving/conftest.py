@@ -23,12 +23,11 @@ import threading
 from pathlib import Path
 
 import pytest
+from serving_constants import IMAGE_SIZE, REPO
 
-REPO = Path(__file__).resolve().parents[2]
 OPENPI_CLIENT = "openpi-client==0.1.2"
 # openpi-client imports typing_extensions without declaring it as a dependency
 OPENPI_EXTRA = ("typing_extensions",)
-IMAGE_SIZE = 32  # smaller frames than the tiny preset's 64: every CPU step stays in milliseconds
 
 
 def tiny_config(root: Path, steps: int = 2):

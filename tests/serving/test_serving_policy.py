@@ -10,7 +10,7 @@ import sys
 import jax
 import numpy as np
 import pytest
-from conftest import IMAGE_SIZE, REPO
+from serving_constants import IMAGE_SIZE, REPO
 
 from wam_jax import motion_tokens as mt
 from wam_jax import policy as wam_policy

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import jax
 import numpy as np
-from conftest import IMAGE_SIZE
+from serving_constants import IMAGE_SIZE
 
 
 def test_trained_checkpoint_loads_and_infers(trained_checkpoint):
