@@ -77,7 +77,7 @@ class BenchArgs:
     # also time chunk_policy_grouped: the same program with its params as ParamGroups arrays
     # (Policy(group_params=True)'s call; same-shape leaves stacked, unread ones dropped)
     grouped_params: bool = True
-    xla_flag_sets: tuple[str, ...] = ()  # NAME=FLAGS: chunk_policy in one subprocess per flag set
+    xla_flag_sets: tuple[str, ...] = ()  # NAME=FLAGS[|ARGS] (parse_flag_set): chunk_policy, a subprocess each
     flag_set_timeout_s: float = 240.0  # per subprocess of --run.xla-flag-sets
 
 
@@ -623,6 +623,18 @@ def run(cfg, args: BenchArgs) -> dict:
     return res
 
 
+def parse_flag_set(item: str) -> tuple[str, str, str]:
+    """``NAME=FLAGS`` or ``NAME=FLAGS|ARGS`` -> (name, XLA flags, extra command-line args). FLAGS may be
+    empty, and may join several flags with ``;`` (a device script word-splits its FLAG_SETS on spaces)."""
+    name, sep, rest = item.partition("=")
+    flags, _, extra = rest.partition("|")
+    if not sep or not name:
+        raise ValueError(f"--run.xla-flag-sets entry {item!r} must be NAME=FLAGS or NAME=FLAGS|ARGS (FLAGS may "
+                         "be empty or several flags joined by ';'; ARGS are extra command-line args, e.g. "
+                         "--cfg.model.motion.attention xla)")
+    return name, " ".join(f for f in flags.split(";") if f), extra
+
+
 def run_flag_sets(preset: str, args: BenchArgs) -> dict:
     """``chunk_policy`` of ``preset`` once per ``NAME=FLAGS`` in ``args.xla_flag_sets``, each in its own
     process with those ``XLA_FLAGS`` (appended to the inherited ones); JAX is never imported here, so the
@@ -634,11 +646,7 @@ def run_flag_sets(preset: str, args: BenchArgs) -> dict:
                  "command": " ".join(sys.argv), "flag_sets": {}}
     tmp = tempfile.mkdtemp(prefix="xla_flag_sets_")
     for item in args.xla_flag_sets:
-        name, sep, rest = item.partition("=")
-        flags, _, extra = rest.partition("|")
-        if not sep or not name:
-            raise ValueError(f"--run.xla-flag-sets entry {item!r} must be NAME=FLAGS or NAME=FLAGS|ARGS "
-                             "(FLAGS may be empty; ARGS are extra command-line args, e.g. --cfg.model.motion.attention xla)")
+        name, flags, extra = parse_flag_set(item)
         out = os.path.join(tmp, f"{name}.json")
         cmd = [sys.executable, "-m", "experiments.bench_infer", "--config", preset, "--run.policy-chunk-only",
                "--run.no-policy", "--run.no-torch-ref", "--run.iters", str(args.iters), "--run.warmup",

@@ -131,3 +131,14 @@ def test_bench_train_sweep_runs_and_counts_flops(tmp_path, repo_root):
     assert f["total"] == parts > 0
     assert math.isclose(p["model_tflops_per_step"] * 1e12, f["total"] * p["global_batch"], rel_tol=1e-6)
     assert math.isnan(p["mfu"])  # no peak is known for a CPU: MFU is not made up
+
+
+def test_flag_set_entries_parse_and_bad_ones_are_named():
+    from experiments.bench_infer import parse_flag_set
+
+    assert parse_flag_set("base=") == ("base", "", "")
+    assert parse_flag_set("graphs=--xla_a=FUSION,CUBLAS;--xla_b=1") == ("graphs", "--xla_a=FUSION,CUBLAS --xla_b=1", "")
+    assert parse_flag_set("video_xla=|--cfg.model.video.attention=xla") == (
+        "video_xla", "", "--cfg.model.video.attention=xla")
+    with pytest.raises(ValueError, match="entry 'nameless' must be NAME=FLAGS"):
+        parse_flag_set("nameless")

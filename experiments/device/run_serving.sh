@@ -7,7 +7,8 @@
 # program; "pinned_out+tree": the same with the params tree instead of ParamGroups arrays; add
 # "--run.host-transfers pinned_out device pinned_host" for the transfer modes) plus the
 # trivial-program transfer variants.
-# FLAG_SETS adds XLA flag sets for chunk_policy, e.g. "cublas=--xla_gpu_enable_triton_gemm=false".
+# FLAG_SETS adds XLA flag sets for chunk_policy (NAME=FLAGS[|ARGS], several flags joined by ";"), e.g.
+# "cublas=--xla_gpu_enable_triton_gemm=false".
 # FLAG_S: seconds per flag set (two compiles, chunk_policy and chunk_policy_grouped, + 2 x 35 calls);
 # 100 s ran out on an H200 in session 21 with one compile.
 # CHUNK_AGAIN= (empty) runs chunk_policy once instead of twice.
