@@ -92,6 +92,14 @@ def test_window_content_matches_dataset(tiny_cfg, prompts, default_data):
     st, _ = spec.normalize_state({"observation.state": cols["observation.state"][t]}, stats["g1_sim"])
     np.testing.assert_allclose(s["state"], st)
     assert prompts[s["prompt_id"]] == ds.task_of(int(cols["task_index"][t]))
+    np.testing.assert_array_equal(s["state_mask"], spec.state_mask())
+    np.testing.assert_array_equal(s["action_mask"], spec.action_mask(16))
+    # the builder caches compiled normalizers (closures) after its first sample; it still pickles (grain
+    # workers) and the copy gives the same sample
+    import pickle
+    s2 = pickle.loads(pickle.dumps(sb))((0, 0, t))
+    for k in s:
+        np.testing.assert_array_equal(s2[k], s[k])
 
 
 def test_stride_in_seconds(tiny_cfg, prompts):

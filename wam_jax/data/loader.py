@@ -97,6 +97,17 @@ class SampleBuilder:
                  specs: list[EmbodimentSpec | None], stats: dict, prompt_index: dict[str, int]):
         self.stage, self.readers, self.windows, self.video_keys = stage, readers, windows, video_keys
         self.specs, self.stats, self.prompt_index = specs, stats, prompt_index
+        self._normalizers: dict[int, tuple] = {}  # src -> (state fn, action fn), stats read once
+
+    def __getstate__(self) -> dict:
+        # the compiled normalizers are closures (not picklable): a grain worker builds its own
+        return {**self.__dict__, "_normalizers": {}}
+
+    def _normalizers_for(self, src: int) -> tuple:
+        if src not in self._normalizers:
+            spec, stats = self.specs[src], self.stats[self.specs[src].name]
+            self._normalizers[src] = spec.state_normalizer(stats), spec.action_normalizer(stats)
+        return self._normalizers[src]
 
     def __repr__(self) -> str:
         return f"SampleBuilder(stage={self.stage}, sources={[r.root.name for r in self.readers]})"
@@ -119,7 +130,7 @@ class SampleBuilder:
         if self.stage == 1:
             return out
         spec = self.specs[src]
-        stats = self.stats[spec.name]
+        normalize_state, normalize_actions = self._normalizers_for(src)
         keys = set(spec.state_keys) | set(spec.action_keys)
         c = ds.episode_columns(ep, sorted(keys))
         aidx = t + np.arange(win.horizon)
@@ -129,9 +140,10 @@ class SampleBuilder:
         for p in spec.action:  # relative signals: zero past the episode end (absolute ones repeat)
             if p.relative:
                 raw_act[p.key][~valid, p.start:p.end] = 0.0
-        state, smask = spec.normalize_state({k: c[k][t] for k in spec.state_keys}, stats)
-        actions, amask = spec.normalize_actions(raw_act, stats)
-        out.update(state=state, state_mask=smask, actions=actions, action_mask=amask,
+        state = normalize_state({k: c[k][t] for k in spec.state_keys})
+        actions = normalize_actions(raw_act)
+        out.update(state=state, state_mask=spec.state_mask(), actions=actions,
+                   action_mask=spec.action_mask(actions.shape[-2] if actions.ndim >= 2 else 1),
                    embodiment_id=np.int32(spec.slot))
         return out
 

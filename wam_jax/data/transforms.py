@@ -134,6 +134,11 @@ class EmbodimentSpec:
         f32`` (the same numbers; for a server, which normalises one request at a time)."""
         return compile_forward(self.state, stats, self.state_dim, self.name, "state")
 
+    def action_normalizer(self, stats: dict):
+        """:meth:`normalize_actions`'s actions with ``stats`` read once: -> ``fn(columns) -> (..., H,
+        action_dim) f32`` (the same numbers; for the data loader, which normalises sample after sample)."""
+        return compile_forward(self.action, stats, self.action_dim, self.name, "action")
+
     def normalize_actions(self, columns: dict[str, np.ndarray], stats: dict) -> tuple[np.ndarray, np.ndarray]:
         """``columns[key]`` (..., H, raw) -> (actions (..., H, action_dim) f32, mask (H, action_dim) bool)."""
         out = _forward(self.action, columns, stats, self.action_dim, self.name, "action")
