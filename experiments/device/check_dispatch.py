@@ -2,7 +2,11 @@
 
 The serving program takes ~470 param arrays. This times trivial programs that read every one of N small
 arrays (N = 1 .. 1024): the host time until the call returns (argument handling + launch) and until
-the result is ready. Writes JSON to argv[1] (default stdout only).
+the result is ready. Then programs of K dependent GEMM + elementwise steps (K = 64 .. 1024 kernels, as
+the chunk's ~1400), called with the same input array each time or with a different one each call (as
+Policy's request buffer): whether the host's launch time grows with the kernel count (kernels launched
+one by one) or not (one CUDA graph), and whether a new argument address costs a graph update. Writes
+JSON to argv[1] (default stdout only).
 
     python -m experiments.device.check_dispatch $OUT/dispatch.json
 """
@@ -18,11 +22,15 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def _time(fn, args, iters: int = 300) -> dict:
+def _time(fn, args, iters: int = 300, rotate: list | None = None) -> dict:
+    """Medians of the host time until ``fn(*args)`` returns and until its result is ready; ``rotate``:
+    a list of alternatives for the first argument, a different one each call."""
     for _ in range(20):
         jax.block_until_ready(fn(*args))
     d, t_all = [], []
-    for _ in range(iters):
+    for i in range(iters):
+        if rotate is not None:
+            args = (rotate[i % len(rotate)], *args[1:])
         t = time.perf_counter()
         out = fn(*args)
         d.append(time.perf_counter() - t)
@@ -47,7 +55,32 @@ def main() -> dict:
             res["rows"].append(row)
             print(f"{n:5d} {kind:<12} dispatch {row['dispatch_us']:8.1f} us  total {row['total_us']:8.1f} us",
                   flush=True)
+    res["kernel_rows"] = kernel_count_rows()
     return res
+
+
+def kernel_count_rows() -> list[dict]:
+    """Programs of K/2 dependent steps, each a GEMM and a tanh fusion (~K kernels), width 256."""
+    rows = []
+    w = jnp.asarray(np.random.default_rng(0).normal(0, 0.06, (256, 256)), jnp.bfloat16)
+    inputs = [jnp.full((64, 256), 0.01 * (i + 1), jnp.bfloat16) for i in range(8)]
+    for k in (64, 256, 1024):
+        def chain(x, w, steps=k // 2):
+            for i in range(steps):
+                x = jnp.tanh(x @ w + jnp.bfloat16(0.001 * i))
+            return x
+
+        fn = jax.jit(chain)
+        t = time.perf_counter()
+        jax.block_until_ready(fn(inputs[0], w))
+        compile_s = time.perf_counter() - t
+        for arg in ("same", "rotating"):
+            row = {"kernels": k, "input": arg, "compile_s": compile_s,
+                   **_time(fn, (inputs[0], w), iters=100, rotate=inputs if arg == "rotating" else None)}
+            rows.append(row)
+            print(f"{k:5d} kernels, {arg:<8} input: dispatch {row['dispatch_us']:8.1f} us  total "
+                  f"{row['total_us']:8.1f} us  (compile {compile_s:.1f} s)", flush=True)
+    return rows
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ python3 -c "import jax, jaxlib; print(jax.__version__, jaxlib.__version__)" >> $
 for so in $(python3 -c "import jaxlib, os, glob; import jax_plugins; print(' '.join(glob.glob(os.path.dirname(jaxlib.__file__)+'/*.so') + glob.glob(os.path.dirname(jax_plugins.__path__[0])+'/jax_plugins/*/*.so')))" 2>/dev/null); do
   strings -n 8 "$so" | grep -oE '^xla_gpu_[a-z0-9_]+$' ; done | sort -u > $OUT/xla_flags.txt
 wc -l $OUT/xla_flags.txt
-timeout 60 python3 -m experiments.device.check_dispatch $OUT/dispatch.json
+timeout 120 python3 -m experiments.device.check_dispatch $OUT/dispatch.json
 timeout ${INFER_S:-300} python3 -m experiments.bench_infer --config cosmos2b --run.out $OUT/bench_infer.json --run.iters 20 \
   --run.warmup 3 --run.no-torch-ref --run.quick --run.profile-dir /tmp/prof > $OUT/bench_infer.log 2>&1
 tail -45 $OUT/bench_infer.log

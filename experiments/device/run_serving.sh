@@ -20,8 +20,8 @@ export PYTHONPATH=/tmp/site PYTHONUNBUFFERED=1
 # JAX_CACHE=off compiles every program from scratch.
 if [ "${JAX_CACHE:-/tmp/jax_cache}" != off ]; then export JAX_COMPILATION_CACHE_DIR=${JAX_CACHE:-/tmp/jax_cache}; fi
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > $OUT/gpu.txt
-# the host cost per argument array of a jitted call (trivial programs, ~20 s); DISPATCH=0 skips it
-[ "${DISPATCH:-1}" = 1 ] && timeout 60 python3 -m experiments.device.check_dispatch $OUT/dispatch.json | tail -18
+# the host cost per argument array and per kernel of a jitted call (small programs, ~40 s); DISPATCH=0 skips it
+[ "${DISPATCH:-1}" = 1 ] && timeout 120 python3 -m experiments.device.check_dispatch $OUT/dispatch.json | tail -18
 python3 -m experiments.bench_infer --config cosmos2b --run.out $OUT/flags.json --run.iters 30 --run.warmup 5 \
   --run.flag-set-timeout-s ${FLAG_S:-300} --run.xla-flag-sets "serving=" ${CHUNK_AGAIN-serving_again=} $FLAG_SETS 2>&1 | tee $OUT/flags.log | tail -4
 # POLICY_S=0 skips bench_policy (the chunk alone, e.g. when the device budget is short)
