@@ -6,7 +6,8 @@
 One chunk = one-frame VAE encode (224x224 -> 1x28x28x16) + the hooked Video-DiT pass (3 latent frames,
 588 tokens, blocks 0..hook_block, pure-noise future latents) + 4 Euler steps of the Motion DiT -> (1, 16, 66).
 Params are random (:func:`wam_jax.models.wam.random_init`: fan-in scaled normal), created on the device
-in the compute dtype (no checkpoint, no host copy of 2B weights). Measured, each after warm-up, timer stopped on ``block_until_ready``:
+in the compute dtype (no checkpoint, no host copy of 2B weights). Measured, each after warm-up (``--run.warmup``
+calls and at least ``--run.warmup-s``), in ``--run.rounds`` interleaved rounds, timer stopped on ``block_until_ready``:
 
   * JAX stages, each its own jit: ``vae_encode``, ``video_hooked`` (text embedding + projection +
     blocks 0..k), ``motion_4steps`` (state token, video K/V, 4 velocity passes);
@@ -60,6 +61,11 @@ class BenchArgs:
     out: str = "runs/bench_infer.json"
     iters: int = 50  # timed calls per measurement
     warmup: int = 5
+    # the JAX stages are timed in this many interleaved rounds (iters split between them): a stage is not
+    # charged for the machine's state at one moment (session 25: one program 12.7 ms in one process,
+    # 10.1 ms in session 24's); each round's median is in the JSON ("round_medians_ms")
+    rounds: int = 2
+    warmup_s: float = 1.0  # and each stage's warm-up runs for at least this long (clocks settle)
     batch: int = 1
     seed: int = 0
     torch_ref: bool = True  # run the PyTorch/diffusers reference pipeline
@@ -91,9 +97,9 @@ def _stats(ms: list[float], dispatch_ms: list[float] | None = None) -> dict:
     return out
 
 
-def _time(fn, args, iters: int, warmup: int, sync) -> dict:
+def _time(fn, args, iters: int, warmup: int, sync, raw: bool = False):
     """Median etc. of ``sync(fn(*args))``; ``dispatch_median_ms``: until ``fn`` returns (the host's
-    argument handling and launch; the device may still be running)."""
+    argument handling and launch; the device may still be running). ``raw``: the two lists of ms."""
     for _ in range(warmup):
         sync(fn(*args))
     ms, dispatch = [], []
@@ -103,7 +109,32 @@ def _time(fn, args, iters: int, warmup: int, sync) -> dict:
         dispatch.append((time.perf_counter() - t) * 1e3)
         sync(out)
         ms.append((time.perf_counter() - t) * 1e3)
-    return _stats(ms, dispatch)
+    return (ms, dispatch) if raw else _stats(ms, dispatch)
+
+
+def _time_rounds(stages: dict, iters: int, warmup: int, rounds: int, sync, warmup_s: float = 0.0) -> dict:
+    """:func:`_time` for every stage of ``stages`` (name -> (fn, args)), in ``rounds`` interleaved rounds
+    of ``ceil(iters / rounds)`` calls each, after a warm-up of ``warmup`` calls and at least ``warmup_s``
+    seconds per stage. -> name -> stats over all its calls + ``round_medians_ms``."""
+    if rounds < 1:
+        raise ValueError(f"--run.rounds must be >= 1, got {rounds}")
+    for fn, a in stages.values():
+        t_end = time.perf_counter() + warmup_s
+        n = 0
+        while n < warmup or time.perf_counter() < t_end:
+            sync(fn(*a))
+            n += 1
+    per_round = max(1, math.ceil(iters / rounds))
+    ms: dict = {k: [] for k in stages}
+    dispatch: dict = {k: [] for k in stages}
+    round_medians: dict = {k: [] for k in stages}
+    for _ in range(rounds):
+        for name, (fn, a) in stages.items():
+            r = _time(fn, a, per_round, 0, sync, raw=True)
+            ms[name] += r[0]
+            dispatch[name] += r[1]
+            round_medians[name].append(float(np.median(r[0])))
+    return {k: {**_stats(ms[k], dispatch[k]), "round_medians_ms": round_medians[k]} for k in stages}
 
 
 def _flops(jitted, *args) -> float | None:
@@ -304,11 +335,13 @@ def _finish(res: dict, stages: dict, compile_s: dict, args: BenchArgs, sync) -> 
     res["compile_s"] = compile_s
     _log(f"compiled: {compile_s}")
 
-    timing, flops = {}, {}
+    flops = {}
+    timing = _time_rounds(stages, args.iters, args.warmup, args.rounds, sync, args.warmup_s)
     res["timing"], res["xla_flops"] = timing, flops
+    res["timing_rounds"] = args.rounds
     for name, (fn, a) in stages.items():
-        timing[name] = _time(fn, a, args.iters, args.warmup, sync)
-        _log(f"jax/{name}: median {timing[name]['median_ms']:.3f} ms")
+        rounds = " / ".join(f"{m:.3f}" for m in timing[name]["round_medians_ms"])
+        _log(f"jax/{name}: median {timing[name]['median_ms']:.3f} ms (rounds {rounds})")
         fl = _flops(fn, *a)
         if fl:
             flops[name] = fl

@@ -27,12 +27,14 @@ def _run(repo_root, module: str, *args: str) -> str:
 def test_bench_infer_quick_runs_and_its_layouts_agree(tmp_path, repo_root):
     out = tmp_path / "bench_infer.json"
     stdout = _run(repo_root, "experiments.bench_infer", "--config", "tiny", "--run.out", str(out), "--run.iters", "2",
-                  "--run.warmup", "1", "--run.no-torch-ref", "--run.quick")
+                  "--run.warmup", "1", "--run.no-torch-ref", "--run.quick", "--run.rounds", "2", "--run.warmup-s", "0.05")
     r = json.loads(out.read_text())
     timing = r["jax"]["timing"]
     for name in ("vae_encode", "video_hooked_unrolled", "motion_4steps", "chunk_serving_unrolled", "chunk_time_cond",
                  "chunk_policy", "chunk_policy_grouped"):
         assert timing[name]["median_ms"] > 0 and timing[name]["dispatch_median_ms"] > 0, name
+        # timed in two interleaved rounds of one call each (--run.iters 2)
+        assert len(timing[name]["round_medians_ms"]) == 2 and timing[name]["n"] == 2, timing[name]
     # the policy's program with its params as ParamGroups arrays: the same actions bit for bit, far fewer arrays
     g = r["jax"]["grouped_params"]
     assert g["max_abs_diff"] == 0.0 and g["arrays"] < g["leaves"] / 2, g
@@ -142,3 +144,19 @@ def test_flag_set_entries_parse_and_bad_ones_are_named():
         "video_xla", "", "--cfg.model.video.attention=xla")
     with pytest.raises(ValueError, match="entry 'nameless' must be NAME=FLAGS"):
         parse_flag_set("nameless")
+
+
+def test_stage_timing_interleaves_rounds_and_warms_up():
+    from experiments.bench_infer import _time_rounds
+
+    calls = []
+    stages = {name: ((lambda n=name: calls.append(n)), ()) for name in ("a", "b")}
+    r = _time_rounds(stages, iters=4, warmup=3, rounds=2, sync=lambda x: x, warmup_s=0.0)
+    # 3 warm-up calls per stage, then a, a, b, b, a, a, b, b (two rounds of two calls each)
+    assert calls == ["a"] * 3 + ["b"] * 3 + ["a", "a", "b", "b"] * 2
+    assert r["a"]["n"] == 4 and len(r["b"]["round_medians_ms"]) == 2
+    calls.clear()
+    _time_rounds({"a": stages["a"]}, iters=1, warmup=0, rounds=1, sync=lambda x: x, warmup_s=0.02)
+    assert len(calls) > 2  # the warm-up ran for its 20 ms, not for zero calls
+    with pytest.raises(ValueError, match="--run.rounds must be >= 1"):
+        _time_rounds(stages, iters=4, warmup=0, rounds=0, sync=lambda x: x)
