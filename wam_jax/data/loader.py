@@ -143,7 +143,7 @@ class SampleBuilder:
         state = normalize_state({k: c[k][t] for k in spec.state_keys})
         actions = normalize_actions(raw_act)
         out.update(state=state, state_mask=spec.state_mask(), actions=actions,
-                   action_mask=spec.action_mask(actions.shape[-2] if actions.ndim >= 2 else 1),
+                   action_mask=spec.action_mask(win.horizon),
                    embodiment_id=np.int32(spec.slot))
         return out
 
