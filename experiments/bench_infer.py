@@ -83,6 +83,9 @@ class BenchArgs:
     # also time chunk_policy_grouped: the same program with its params as ParamGroups arrays
     # (Policy(group_params=True)'s call; same-shape leaves stacked, unread ones dropped)
     grouped_params: bool = True
+    # with --run.policy-chunk-only: also compile and time chunk_policy with the params tree (~80 s of
+    # compile on an H100); --run.no-tree-chunk times the grouped program alone (a short device call)
+    tree_chunk: bool = True
     xla_flag_sets: tuple[str, ...] = ()  # NAME=FLAGS[|ARGS] (parse_flag_set): chunk_policy, a subprocess each
     flag_set_timeout_s: float = 240.0  # per subprocess of --run.xla-flag-sets
 
@@ -97,25 +100,36 @@ def _stats(ms: list[float], dispatch_ms: list[float] | None = None) -> dict:
     return out
 
 
-def _time(fn, args, iters: int, warmup: int, sync, raw: bool = False):
+def _time(fn, args, iters: int, warmup: int, sync, raw: bool = False, hold_previous: bool = False):
     """Median etc. of ``sync(fn(*args))``; ``dispatch_median_ms``: until ``fn`` returns (the host's
-    argument handling and launch; the device may still be running). ``raw``: the two lists of ms."""
+    argument handling and launch; the device may still be running). ``raw``: the two lists of ms.
+
+    Each call's result is freed before the next call, as in a serving loop (the chunk is copied to the
+    host and dropped). ``hold_previous`` keeps it alive during the next call instead (this loop before
+    session 27): the new result then gets another device address, and XLA re-records the program's
+    CUDA graph for the new addresses on every call (~5 us per kernel on the H100 host of session 27)."""
     for _ in range(warmup):
         sync(fn(*args))
     ms, dispatch = [], []
+    held = None
     for _ in range(iters):
         t = time.perf_counter()
         out = fn(*args)
         dispatch.append((time.perf_counter() - t) * 1e3)
         sync(out)
         ms.append((time.perf_counter() - t) * 1e3)
+        held = out if hold_previous else None
+        del out
+    del held
     return (ms, dispatch) if raw else _stats(ms, dispatch)
 
 
-def _time_rounds(stages: dict, iters: int, warmup: int, rounds: int, sync, warmup_s: float = 0.0) -> dict:
+def _time_rounds(stages: dict, iters: int, warmup: int, rounds: int, sync, warmup_s: float = 0.0,
+                 hold_previous: frozenset = frozenset()) -> dict:
     """:func:`_time` for every stage of ``stages`` (name -> (fn, args)), in ``rounds`` interleaved rounds
     of ``ceil(iters / rounds)`` calls each, after a warm-up of ``warmup`` calls and at least ``warmup_s``
-    seconds per stage. -> name -> stats over all its calls + ``round_medians_ms``."""
+    seconds per stage; the stages named in ``hold_previous`` keep each result alive during the next call.
+    -> name -> stats over all its calls + ``round_medians_ms``."""
     if rounds < 1:
         raise ValueError(f"--run.rounds must be >= 1, got {rounds}")
     for fn, a in stages.values():
@@ -130,7 +144,7 @@ def _time_rounds(stages: dict, iters: int, warmup: int, rounds: int, sync, warmu
     round_medians: dict = {k: [] for k in stages}
     for _ in range(rounds):
         for name, (fn, a) in stages.items():
-            r = _time(fn, a, per_round, 0, sync, raw=True)
+            r = _time(fn, a, per_round, 0, sync, raw=True, hold_previous=name in hold_previous)
             ms[name] += r[0]
             dispatch[name] += r[1]
             round_medians[name].append(float(np.median(r[0])))
@@ -245,11 +259,18 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
         return float(jnp.max(jnp.abs(x.astype(jnp.float32) - y.astype(jnp.float32))))
 
     def add_grouped(f_chunk_p, chunk_f, *call_args):
-        """Register chunk_policy_grouped (grouped_call) and check it gives chunk_policy's actions."""
+        """Register chunk_policy_grouped (grouped_call) and check it gives chunk_policy's actions
+        (``chunk_f``; None: chunk_policy was not run, only finiteness is checked)."""
         f_g, g_args, n_arrays = grouped_call(f_chunk_p, *call_args)
         res["grouped_params"] = {"arrays": n_arrays, "leaves": len(jax.tree.leaves(call_args[:3] + call_args[5:6]))}
         chunk_g = first_call("chunk_policy_grouped", f_g, *g_args)
-        res["grouped_params"]["max_abs_diff"] = max_diff(chunk_g, chunk_f)
+        if not np.isfinite(np.asarray(chunk_g, np.float32)).all():
+            raise RuntimeError("non-finite actions from the grouped random-param chunk")
+        if chunk_f is not None:
+            res["grouped_params"]["max_abs_diff"] = max_diff(chunk_g, chunk_f)
+        # the same program timed with the previous result alive during each call (the loop before
+        # session 27; see _time): the cost of a CUDA-graph update per call
+        stages["chunk_policy_grouped" + HELD_SUFFIX] = stages["chunk_policy_grouped"]
         _log(f"grouped params: {res['grouped_params']}")
 
     if args.policy_chunk_only:
@@ -261,9 +282,13 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
         text_kv = serving_text_kv(c_cfg, s_params, ctx)
         f_params = fuse_qkv(s_params)
         del s_params
-        chunk_f = first_call("chunk_policy", f_chunk_p, f_params, tc, text_kv, frame, state, ctx, eid, key)
-        if not np.isfinite(np.asarray(chunk_f, np.float32)).all():
-            raise RuntimeError("non-finite actions from the random-param chunk; the benchmark would time garbage")
+        if not (args.tree_chunk or args.grouped_params):
+            raise ValueError("--run.no-tree-chunk needs --run.grouped-params: nothing would be timed")
+        chunk_f = None
+        if args.tree_chunk:
+            chunk_f = first_call("chunk_policy", f_chunk_p, f_params, tc, text_kv, frame, state, ctx, eid, key)
+            if not np.isfinite(np.asarray(chunk_f, np.float32)).all():
+                raise RuntimeError("non-finite actions from the random-param chunk; the benchmark would time garbage")
         if args.grouped_params:
             add_grouped(f_chunk_p, chunk_f, f_params, tc, text_kv, frame, state, ctx, eid, key)
         return _finish(res, stages, compile_s, args, sync)
@@ -330,13 +355,17 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
     return _finish(res, stages, compile_s, args, sync)
 
 
+HELD_SUFFIX = "_held"  # a stage timed with each result kept alive during the next call (_time's hold_previous)
+
+
 def _finish(res: dict, stages: dict, compile_s: dict, args: BenchArgs, sync) -> dict:
     """Time every registered stage (+ XLA FLOPs, the profile of the fastest chunk, stage sums)."""
     res["compile_s"] = compile_s
     _log(f"compiled: {compile_s}")
 
     flops = {}
-    timing = _time_rounds(stages, args.iters, args.warmup, args.rounds, sync, args.warmup_s)
+    held = frozenset(k for k in stages if k.endswith(HELD_SUFFIX))
+    timing = _time_rounds(stages, args.iters, args.warmup, args.rounds, sync, args.warmup_s, held)
     res["timing"], res["xla_flops"] = timing, flops
     res["timing_rounds"] = args.rounds
     for name, (fn, a) in stages.items():

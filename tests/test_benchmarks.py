@@ -160,3 +160,31 @@ def test_stage_timing_interleaves_rounds_and_warms_up():
     assert len(calls) > 2  # the warm-up ran for its 20 ms, not for zero calls
     with pytest.raises(ValueError, match="--run.rounds must be >= 1"):
         _time_rounds(stages, iters=4, warmup=0, rounds=0, sync=lambda x: x)
+
+
+def test_stage_timing_frees_each_result_before_the_next_call_unless_held():
+    """A serving loop drops the chunk before the next one; `_held` stages keep it alive (another device
+    address per call, so XLA re-records its CUDA graph): the two are timed as different regimes."""
+    import weakref
+
+    from experiments.bench_infer import _time_rounds
+
+    class Result:
+        pass
+
+    alive_at_call = {"free": [], "kept_held": []}
+    last = {}
+
+    def make(name):
+        def fn():
+            ref = last.get(name)
+            alive_at_call[name].append(ref is not None and ref() is not None)
+            out = Result()
+            last[name] = weakref.ref(out)
+            return out
+        return fn
+
+    stages = {name: (make(name), ()) for name in alive_at_call}
+    _time_rounds(stages, iters=3, warmup=0, rounds=1, sync=lambda x: x, hold_previous=frozenset({"kept_held"}))
+    assert alive_at_call["free"] == [False, False, False]
+    assert alive_at_call["kept_held"] == [False, True, True]

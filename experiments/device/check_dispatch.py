@@ -22,9 +22,11 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def _time(fn, args, iters: int = 300, rotate: list | None = None) -> dict:
+def _time(fn, args, iters: int = 300, rotate: list | None = None, release: bool = False) -> dict:
     """Medians of the host time until ``fn(*args)`` returns and until its result is ready; ``rotate``:
-    a list of alternatives for the first argument, a different one each call."""
+    a list of alternatives for the first argument, a different one each call; ``release``: free each
+    result before the next call (else it is alive during the next call, so that result gets another
+    device address)."""
     for _ in range(20):
         jax.block_until_ready(fn(*args))
     d, t_all = [], []
@@ -36,13 +38,15 @@ def _time(fn, args, iters: int = 300, rotate: list | None = None) -> dict:
         d.append(time.perf_counter() - t)
         jax.block_until_ready(out)
         t_all.append(time.perf_counter() - t)
+        if release:
+            del out
     return {"dispatch_us": float(np.median(d)) * 1e6, "total_us": float(np.median(t_all)) * 1e6}
 
 
 def main() -> dict:
     res = {"device": str(jax.devices()[0].device_kind), "jax": jax.__version__, "rows": []}
     x = jnp.ones((8,), jnp.float32)
-    for n in (1, 16, 64, 256, 470, 1024):
+    for n in () if "--kernels-only" in sys.argv else (1, 16, 64, 256, 470, 1024):
         arrays = [jnp.full((256,), i, jnp.bfloat16) for i in range(n)]
         as_dict = {f"p{i:04d}": a for i, a in enumerate(arrays)}
         stacked = jnp.stack(arrays)
@@ -74,9 +78,10 @@ def kernel_count_rows() -> list[dict]:
         t = time.perf_counter()
         jax.block_until_ready(fn(inputs[0], w))
         compile_s = time.perf_counter() - t
-        for arg in ("same", "rotating"):
+        for arg in ("same", "rotating", "released"):  # released: the same input, each result freed first
             row = {"kernels": k, "input": arg, "compile_s": compile_s,
-                   **_time(fn, (inputs[0], w), iters=100, rotate=inputs if arg == "rotating" else None)}
+                   **_time(fn, (inputs[0], w), iters=100, rotate=inputs if arg == "rotating" else None,
+                           release=arg == "released")}
             rows.append(row)
             print(f"{k:5d} kernels, {arg:<8} input: dispatch {row['dispatch_us']:8.1f} us  total "
                   f"{row['total_us']:8.1f} us  (compile {compile_s:.1f} s)", flush=True)
@@ -85,6 +90,7 @@ def kernel_count_rows() -> list[dict]:
 
 if __name__ == "__main__":
     r = main()
-    if len(sys.argv) > 1:
-        with open(sys.argv[1], "w") as f:
+    paths = [a for a in sys.argv[1:] if not a.startswith("--")]
+    if paths:
+        with open(paths[0], "w") as f:
             json.dump(r, f, indent=2)

@@ -5,7 +5,8 @@
 # (the rest of warp.so.xz and warp's Python files) within the machine's idle window, so .simx and .wpA are
 # still there. Joins warp.so (md5 checked against the wheel's), then bench_mjx with MJX-Warp and MJX-JAX
 # physics, the Warp and JAX renderers, and the C MuJoCo baselines. Build the folders with
-# `WARP=1 bash experiments/device/build_carry.sh`. BUDGET_S bounds the whole call; ENVS the env counts; PHYSICS (default warp,jax).
+# `WARP=1 bash experiments/device/build_carry.sh`. BUDGET_S bounds the whole call; ENVS the env counts; PHYSICS (default warp,jax); CPU_TICKS the C
+# baselines' ticks (default 50); RENDERERS (default warp,jax).
 T0=$(date +%s)
 set -e
 [ -f .wpA/warp.so.xz.part00 ] || { echo "no .wpA here: the machine was not warm from call A (carry .wpA again)"; exit 3; }
@@ -17,9 +18,10 @@ cat .wpA/warp.so.xz.part00 .wpB/warp.so.xz.part01 | xz -d > /tmp/dev/site/warp/b
   || { echo "joined warp.so does not match the wheel's md5"; exit 4; }
 set +e
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > $OUT/gpu_b.txt
+lscpu > $OUT/lscpu.txt 2>&1; grep -E 'Model name|^CPU\(s\)|Thread' $OUT/lscpu.txt
 export PYTHONPATH=/tmp/dev/site:/tmp/site WAM_G1_ASSETS=/tmp/dev/g1 PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_MEM_FRACTION=.6
 python3 -c "import warp, mujoco, mujoco.mjx; print('warp', warp.__version__, 'mujoco', mujoco.__version__)" 2>&1 | tail -3
 L=$(( ${BUDGET_S:-560} - ($(date +%s) - T0) ))
-timeout $((L - 5)) python3 -m experiments.bench_mjx --envs ${ENVS:-4096} --physics ${PHYSICS:-warp,jax} --renderers warp,jax \
-  --steps 64 --cpu-ticks 50 --deadline-s $((L - 90)) --out $OUT/bench_mjx > $OUT/bench_mjx.log 2>&1
+timeout $((L - 5)) python3 -m experiments.bench_mjx --envs ${ENVS:-4096} --physics ${PHYSICS:-warp,jax} --renderers ${RENDERERS:-warp,jax} \
+  --steps 64 --cpu-ticks ${CPU_TICKS:-50} --deadline-s $((L - 90)) --out $OUT/bench_mjx > $OUT/bench_mjx.log 2>&1
 tail -40 $OUT/bench_mjx.log
