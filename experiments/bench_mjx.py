@@ -15,7 +15,7 @@ Baselines on the same machine, all CPU cores: (a) the same scene and gains stepp
 (``mj_step``, 4 substeps per tick, PD targets + the same root-assist wrench recomputed per substep in
 numpy, no policy, no rendering) in a process pool -- what a user would otherwise run; (b) C physics only
 (``mujoco.rollout``, C threads, constant targets, no assist, no Python per step): the C upper bound.
-Ratio = MJX full loop / (a); ``x C phys`` = MJX / (b).
+Each baseline is the fastest of ``--cpu-reps`` timed runs of ``--cpu-ticks`` ticks. Ratio = MJX full loop / (a); ``x C phys`` = MJX / (b).
 
 One call compiles every (n_envs, render) program concurrently in threads (XLA compiles in C++, so the
 compiles overlap on a many-core host), then times them one by one, then runs the CPU baselines.
@@ -79,25 +79,31 @@ def _cpu_worker(args):
     return time.perf_counter() - t0
 
 
-def bench_cpu(total_envs: int, ticks: int, procs: int, assist: float, opts: dict) -> dict:
-    """(a) closed-loop C MuJoCo in a spawn process pool (one process per core)."""
+def bench_cpu(total_envs: int, ticks: int, procs: int, assist: float, opts: dict, reps: int = 3) -> dict:
+    """(a) closed-loop C MuJoCo in a spawn process pool (one process per core); the fastest of ``reps``
+    timed runs (a short run on a busy host reads slow, and the ratio should not gain from that)."""
     import multiprocessing as mp
 
+    if reps < 1:
+        raise ValueError(f"--cpu-reps must be >= 1, got {reps}")
     per = max(1, total_envs // procs)
     ctx = mp.get_context("spawn")
+    walls = []
     with ctx.Pool(procs) as pool:
         pool.map(_cpu_worker, [(1, 2, i, assist, opts) for i in range(procs)])  # warm-up: imports, model build
-        t0 = time.perf_counter()
-        pool.map(_cpu_worker, [(per, ticks, i, assist, opts) for i in range(procs)])
-        wall = time.perf_counter() - t0
-    n = per * procs
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            pool.map(_cpu_worker, [(per, ticks, i, assist, opts) for i in range(procs)])
+            walls.append(time.perf_counter() - t0)
+    n, wall = per * procs, min(walls)
     return {"kind": "C MuJoCo closed loop (mj_step + numpy PD/assist per substep)", "envs": n, "procs": procs,
-            "ticks": ticks, "assist": assist, "wall_s": wall, "control_steps_per_s": n * ticks / wall,
-            "physics_steps_per_s": n * ticks * 4 / wall}
+            "ticks": ticks, "assist": assist, "wall_s": wall, "walls_s": walls,
+            "control_steps_per_s": n * ticks / wall, "physics_steps_per_s": n * ticks * 4 / wall}
 
 
-def bench_cpu_physics(total_envs: int, ticks: int, threads: int, opts: dict) -> dict:
-    """(b) C physics only: ``mujoco.rollout`` over ``threads`` C threads, constant PD targets, no assist."""
+def bench_cpu_physics(total_envs: int, ticks: int, threads: int, opts: dict, reps: int = 3) -> dict:
+    """(b) C physics only: ``mujoco.rollout`` over ``threads`` C threads, constant PD targets, no assist;
+    the fastest of ``reps`` timed runs."""
     import mujoco
     import numpy as np
     from mujoco import rollout
@@ -119,12 +125,18 @@ def bench_cpu_physics(total_envs: int, ticks: int, threads: int, opts: dict) -> 
     ctrl = np.tile(d.ctrl, (total_envs, 1, 1))
     datas = [mujoco.MjData(m) for _ in range(threads)]
     nstep = ticks * g1.N_SUBSTEPS
+    if reps < 1:
+        raise ValueError(f"--cpu-reps must be >= 1, got {reps}")
     rollout.rollout(m, datas, init, ctrl, nstep=8)  # warm-up (thread pool, allocations)
-    t0 = time.perf_counter()
-    rollout.rollout(m, datas, init, ctrl, nstep=nstep)
-    wall = time.perf_counter() - t0
+    walls = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        rollout.rollout(m, datas, init, ctrl, nstep=nstep)
+        walls.append(time.perf_counter() - t0)
+    wall = min(walls)
     return {"kind": "C MuJoCo physics only (mujoco.rollout, C threads)", "envs": total_envs, "threads": threads,
-            "ticks": ticks, "assist": 0.0, "wall_s": wall, "control_steps_per_s": total_envs * ticks / wall,
+            "ticks": ticks, "assist": 0.0, "wall_s": wall, "walls_s": walls,
+            "control_steps_per_s": total_envs * ticks / wall,
             "physics_steps_per_s": total_envs * nstep / wall}
 
 
@@ -255,7 +267,8 @@ def main(argv=None):
     ap.add_argument("--arm-floor-contacts", action="store_true", help="arms collide with the floor (old scene)")
     ap.add_argument("--compile-workers", type=int, default=0, help="concurrent compiles (0 = all programs)")
     ap.add_argument("--cpu-envs", type=int, default=0, help="C MuJoCo envs (0 = 8 per core)")
-    ap.add_argument("--cpu-ticks", type=int, default=50)
+    ap.add_argument("--cpu-ticks", type=int, default=100)
+    ap.add_argument("--cpu-reps", type=int, default=3, help="C baselines: the fastest of this many timed runs")
     ap.add_argument("--skip-cpu", action="store_true")
     ap.add_argument("--deadline-s", type=float, default=1e9,
                     help="skip remaining MJX timings past this many seconds (CPU baselines still run)")
@@ -399,8 +412,8 @@ def main(argv=None):
     if not a.skip_cpu:
         procs = os.cpu_count() or 1
         n_cpu = a.cpu_envs or 8 * procs
-        for key, fn in (("cpu", lambda: bench_cpu(n_cpu, a.cpu_ticks, procs, a.assist, opts)),
-                        ("cpu_physics", lambda: bench_cpu_physics(n_cpu, a.cpu_ticks, procs, opts))):
+        for key, fn in (("cpu", lambda: bench_cpu(n_cpu, a.cpu_ticks, procs, a.assist, opts, a.cpu_reps)),
+                        ("cpu_physics", lambda: bench_cpu_physics(n_cpu, a.cpu_ticks, procs, opts, a.cpu_reps))):
             try:
                 state[key] = fn()
             except Exception as e:  # noqa: BLE001

@@ -188,3 +188,17 @@ def test_stage_timing_frees_each_result_before_the_next_call_unless_held():
     _time_rounds(stages, iters=3, warmup=0, rounds=1, sync=lambda x: x, hold_previous=frozenset({"kept_held"}))
     assert alive_at_call["free"] == [False, False, False]
     assert alive_at_call["kept_held"] == [False, True, True]
+
+
+def test_bench_mjx_c_baselines_report_the_fastest_of_their_runs():
+    """bench_mjx's C MuJoCo baselines (the denominator of the 10x goal) on the Kick Soccer scene."""
+    import math
+
+    from experiments.bench_mjx import bench_cpu, bench_cpu_physics
+
+    for r, ticks in ((bench_cpu(2, 3, 1, 1.0, {}, reps=2), 3), (bench_cpu_physics(2, 3, 1, {}, reps=2), 3)):
+        assert len(r["walls_s"]) == 2 and r["wall_s"] == min(r["walls_s"]) > 0
+        assert math.isclose(r["control_steps_per_s"], r["envs"] * ticks / r["wall_s"])
+        assert math.isclose(r["physics_steps_per_s"], 4 * r["control_steps_per_s"])
+    with pytest.raises(ValueError, match="--cpu-reps must be >= 1"):
+        bench_cpu_physics(2, 3, 1, {}, reps=0)

@@ -6,7 +6,7 @@
 # still there. Joins warp.so (md5 checked against the wheel's), then bench_mjx with MJX-Warp and MJX-JAX
 # physics, the Warp and JAX renderers, and the C MuJoCo baselines. Build the folders with
 # `WARP=1 bash experiments/device/build_carry.sh`. BUDGET_S bounds the whole call; ENVS the env counts; PHYSICS (default warp,jax); CPU_TICKS the C
-# baselines' ticks (default 50); RENDERERS (default warp,jax).
+# baselines' ticks (default 100); RENDERERS (default warp,jax).
 T0=$(date +%s)
 set -e
 [ -f .wpA/warp.so.xz.part00 ] || { echo "no .wpA here: the machine was not warm from call A (carry .wpA again)"; exit 3; }
@@ -23,5 +23,5 @@ export PYTHONPATH=/tmp/dev/site:/tmp/site WAM_G1_ASSETS=/tmp/dev/g1 PYTHONUNBUFF
 python3 -c "import warp, mujoco, mujoco.mjx; print('warp', warp.__version__, 'mujoco', mujoco.__version__)" 2>&1 | tail -3
 L=$(( ${BUDGET_S:-560} - ($(date +%s) - T0) ))
 timeout $((L - 5)) python3 -m experiments.bench_mjx --envs ${ENVS:-4096} --physics ${PHYSICS:-warp,jax} --renderers ${RENDERERS:-warp,jax} \
-  --steps 64 --cpu-ticks ${CPU_TICKS:-50} --deadline-s $((L - 90)) --out $OUT/bench_mjx > $OUT/bench_mjx.log 2>&1
+  --steps 64 --cpu-ticks ${CPU_TICKS:-100} --deadline-s $((L - 90)) --out $OUT/bench_mjx > $OUT/bench_mjx.log 2>&1
 tail -40 $OUT/bench_mjx.log
