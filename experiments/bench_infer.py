@@ -106,8 +106,9 @@ def _time(fn, args, iters: int, warmup: int, sync, raw: bool = False, hold_previ
 
     Each call's result is freed before the next call, as in a serving loop (the chunk is copied to the
     host and dropped). ``hold_previous`` keeps it alive during the next call instead (this loop before
-    session 27): the new result then gets another device address, and XLA re-records the program's
-    CUDA graph for the new addresses on every call (~5 us per kernel on the H100 host of session 27)."""
+    session 27): each result then gets another device address. Session 27's hypothesis, not yet measured:
+    XLA then updates the program's CUDA graph command by command on every call, which would explain why
+    this loop timed the chunk ~1.1 ms slower than Policy.infer's compute part on an H100."""
     for _ in range(warmup):
         sync(fn(*args))
     ms, dispatch = [], []
@@ -269,7 +270,7 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
         if chunk_f is not None:
             res["grouped_params"]["max_abs_diff"] = max_diff(chunk_g, chunk_f)
         # the same program timed with the previous result alive during each call (the loop before
-        # session 27; see _time): the cost of a CUDA-graph update per call
+        # session 27; see _time): the A/B that tells whether a new output address costs time
         stages["chunk_policy_grouped" + HELD_SUFFIX] = stages["chunk_policy_grouped"]
         _log(f"grouped params: {res['grouped_params']}")
 

@@ -15,7 +15,8 @@ Baselines on the same machine, all CPU cores: (a) the same scene and gains stepp
 (``mj_step``, 4 substeps per tick, PD targets + the same root-assist wrench recomputed per substep in
 numpy, no policy, no rendering) in a process pool -- what a user would otherwise run; (b) C physics only
 (``mujoco.rollout``, C threads, constant targets, no assist, no Python per step): the C upper bound.
-Each baseline is the fastest of ``--cpu-reps`` timed runs of ``--cpu-ticks`` ticks. Ratio = MJX full loop / (a); ``x C phys`` = MJX / (b).
+Each baseline is the fastest of ``--cpu-reps`` timed runs of ``--cpu-ticks`` ticks.
+Ratio = MJX full loop / (a); ``x C phys`` = MJX / (b).
 
 One call compiles every (n_envs, render) program concurrently in threads (XLA compiles in C++, so the
 compiles overlap on a many-core host), then times them one by one, then runs the CPU baselines.
@@ -111,6 +112,8 @@ def bench_cpu_physics(total_envs: int, ticks: int, threads: int, opts: dict, rep
     from envs import g1
     from envs.tasks.base import build_sim, get_task
 
+    if reps < 1:
+        raise ValueError(f"--cpu-reps must be >= 1, got {reps}")
     sim = build_sim(get_task("kick_soccer"), g1.RobotOptions(**opts))
     m, r = sim.model, sim.robot
     d = mujoco.MjData(m)
@@ -125,8 +128,6 @@ def bench_cpu_physics(total_envs: int, ticks: int, threads: int, opts: dict, rep
     ctrl = np.tile(d.ctrl, (total_envs, 1, 1))
     datas = [mujoco.MjData(m) for _ in range(threads)]
     nstep = ticks * g1.N_SUBSTEPS
-    if reps < 1:
-        raise ValueError(f"--cpu-reps must be >= 1, got {reps}")
     rollout.rollout(m, datas, init, ctrl, nstep=8)  # warm-up (thread pool, allocations)
     walls = []
     for _ in range(reps):

@@ -164,7 +164,7 @@ def test_stage_timing_interleaves_rounds_and_warms_up():
 
 def test_stage_timing_frees_each_result_before_the_next_call_unless_held():
     """A serving loop drops the chunk before the next one; `_held` stages keep it alive (another device
-    address per call, so XLA re-records its CUDA graph): the two are timed as different regimes."""
+    address per call): the two regimes are timed apart."""
     import weakref
 
     from experiments.bench_infer import _time_rounds
@@ -196,9 +196,10 @@ def test_bench_mjx_c_baselines_report_the_fastest_of_their_runs():
 
     from experiments.bench_mjx import bench_cpu, bench_cpu_physics
 
-    for r, ticks in ((bench_cpu(2, 3, 1, 1.0, {}, reps=2), 3), (bench_cpu_physics(2, 3, 1, {}, reps=2), 3)):
+    for r in (bench_cpu(2, 3, 1, 1.0, {}, reps=2), bench_cpu_physics(2, 3, 1, {}, reps=2)):
+        assert r["envs"] == 2 and r["ticks"] == 3
         assert len(r["walls_s"]) == 2 and r["wall_s"] == min(r["walls_s"]) > 0
-        assert math.isclose(r["control_steps_per_s"], r["envs"] * ticks / r["wall_s"])
+        assert math.isclose(r["control_steps_per_s"], 2 * 3 / r["wall_s"])
         assert math.isclose(r["physics_steps_per_s"], 4 * r["control_steps_per_s"])
     with pytest.raises(ValueError, match="--cpu-reps must be >= 1"):
         bench_cpu_physics(2, 3, 1, {}, reps=0)

@@ -5,8 +5,8 @@
 # (the rest of warp.so.xz and warp's Python files) within the machine's idle window, so .simx and .wpA are
 # still there. Joins warp.so (md5 checked against the wheel's), then bench_mjx with MJX-Warp and MJX-JAX
 # physics, the Warp and JAX renderers, and the C MuJoCo baselines. Build the folders with
-# `WARP=1 bash experiments/device/build_carry.sh`. BUDGET_S bounds the whole call; ENVS the env counts; PHYSICS (default warp,jax); CPU_TICKS the C
-# baselines' ticks (default 100); RENDERERS (default warp,jax).
+# `WARP=1 bash experiments/device/build_carry.sh`. BUDGET_S bounds the whole call; ENVS the env counts;
+# PHYSICS (default warp,jax); RENDERERS (default warp,jax); CPU_TICKS the C baselines' ticks (default 100).
 T0=$(date +%s)
 set -e
 [ -f .wpA/warp.so.xz.part00 ] || { echo "no .wpA here: the machine was not warm from call A (carry .wpA again)"; exit 3; }
