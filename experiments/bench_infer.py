@@ -100,6 +100,15 @@ def _stats(ms: list[float], dispatch_ms: list[float] | None = None) -> dict:
     return out
 
 
+HELD_SUFFIX = "_held"  # a stage timed with each result kept alive during the next call (_time's hold_previous)
+
+
+def _serving_chunk(stage: str) -> bool:
+    """A whole-chunk stage timed as a serving loop runs it (the goal and the profile come from these;
+    a held stage is only the A/B beside its twin)."""
+    return stage.startswith("chunk") and not stage.endswith(HELD_SUFFIX)
+
+
 def _time(fn, args, iters: int, warmup: int, sync, raw: bool = False, hold_previous: bool = False):
     """Median etc. of ``sync(fn(*args))``; ``dispatch_median_ms``: until ``fn`` returns (the host's
     argument handling and launch; the device may still be running). ``raw``: the two lists of ms.
@@ -356,9 +365,6 @@ def bench_jax(cfg, args: BenchArgs, partial: dict | None = None) -> dict:
     return _finish(res, stages, compile_s, args, sync)
 
 
-HELD_SUFFIX = "_held"  # a stage timed with each result kept alive during the next call (_time's hold_previous)
-
-
 def _finish(res: dict, stages: dict, compile_s: dict, args: BenchArgs, sync) -> dict:
     """Time every registered stage (+ XLA FLOPs, the profile of the fastest chunk, stage sums)."""
     res["compile_s"] = compile_s
@@ -369,17 +375,20 @@ def _finish(res: dict, stages: dict, compile_s: dict, args: BenchArgs, sync) -> 
     timing = _time_rounds(stages, args.iters, args.warmup, args.rounds, sync, args.warmup_s, held)
     res["timing"], res["xla_flops"] = timing, flops
     res["timing_rounds"] = args.rounds
+    flops_of_fn: dict = {}  # a held stage is its twin's program: lowered once
     for name, (fn, a) in stages.items():
         rounds = " / ".join(f"{m:.3f}" for m in timing[name]["round_medians_ms"])
         _log(f"jax/{name}: median {timing[name]['median_ms']:.3f} ms (rounds {rounds})")
-        fl = _flops(fn, *a)
+        if id(fn) not in flops_of_fn:
+            flops_of_fn[id(fn)] = _flops(fn, *a)
+        fl = flops_of_fn[id(fn)]
         if fl:
             flops[name] = fl
             timing[name]["tflop_per_s"] = fl / (timing[name]["median_ms"] * 1e-3) / 1e12
     res["timing"] = timing
     res["xla_flops"] = flops
     if args.profile_dir:
-        best = min(timing, key=lambda k: timing[k]["median_ms"] if k.startswith("chunk") else math.inf)
+        best = min(timing, key=lambda k: timing[k]["median_ms"] if _serving_chunk(k) else math.inf)
         res["profile"] = profile_calls(stages[best], best, args.profile_dir, sync)
     parts = ("vae_encode", "video_hooked", "motion_4steps")
     if all(k in timing for k in parts):
@@ -672,7 +681,7 @@ def run(cfg, args: BenchArgs) -> dict:
         if "median_ms" in tt.get(tname, {}):
             ratios[f"torch_{tname.replace('/', '_')}_over_jax_chunk"] = tt[tname]["median_ms"] / jt["chunk"]["median_ms"]
     res["ratios"] = ratios
-    best = min(v["median_ms"] for k, v in jt.items() if k.startswith("chunk") and "iterative" not in k)
+    best = min(v["median_ms"] for k, v in jt.items() if _serving_chunk(k) and "iterative" not in k)
     if cfg.name != "cosmos2b" or res["backend"] != "gpu":
         verdict = "n/a (the goal is for cosmos2b on one H100)"
     elif "H100" not in str(res["device"]):  # the goal names its card; an H200 has faster HBM

@@ -188,6 +188,11 @@ def test_stage_timing_frees_each_result_before_the_next_call_unless_held():
     _time_rounds(stages, iters=3, warmup=0, rounds=1, sync=lambda x: x, hold_previous=frozenset({"kept_held"}))
     assert alive_at_call["free"] == [False, False, False]
     assert alive_at_call["kept_held"] == [False, True, True]
+    # the goal verdict and the profile never come from the held diagnostic
+    from experiments.bench_infer import HELD_SUFFIX, _serving_chunk
+
+    assert _serving_chunk("chunk_policy_grouped") and not _serving_chunk("chunk_policy_grouped" + HELD_SUFFIX)
+    assert not _serving_chunk("vae_encode")
 
 
 def test_bench_mjx_c_baselines_report_the_fastest_of_their_runs():
