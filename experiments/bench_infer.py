@@ -697,7 +697,8 @@ def run(cfg, args: BenchArgs) -> dict:
 
 def parse_flag_set(item: str) -> tuple[str, str, str]:
     """``NAME=FLAGS`` or ``NAME=FLAGS|ARGS`` -> (name, XLA flags, extra command-line args). FLAGS may be
-    empty, and may join several flags with ``;`` (a device script word-splits its FLAG_SETS on spaces)."""
+    empty, and may join several flags with ``;`` (a device script word-splits its FLAG_SETS on spaces);
+    ARGS likewise joins its words with ``;`` or spaces."""
     name, sep, rest = item.partition("=")
     flags, _, extra = rest.partition("|")
     if not sep or not name:
@@ -722,7 +723,7 @@ def run_flag_sets(preset: str, args: BenchArgs) -> dict:
         out = os.path.join(tmp, f"{name}.json")
         cmd = [sys.executable, "-m", "experiments.bench_infer", "--config", preset, "--run.policy-chunk-only",
                "--run.no-policy", "--run.no-torch-ref", "--run.iters", str(args.iters), "--run.warmup",
-               str(args.warmup), "--run.out", out, *extra.split()]
+               str(args.warmup), "--run.out", out, *extra.replace(";", " ").split()]
         env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {flags}".strip()}
         _log(f"flag set {name!r}: XLA_FLAGS={env['XLA_FLAGS']!r}")
         entry: dict = {"xla_flags": env["XLA_FLAGS"], "extra_args": extra.strip()}

@@ -116,7 +116,13 @@ def request_layout(image_shape: tuple[int, ...], state_dim: int, batch: int) -> 
 #     ms); this mode keeps the saving without the cost. Session 24 (H100, 100 calls of each in
 #     alternating rounds): Policy.infer 11.56 ms against 12.02 ms in "device" (d2h 0.065 against 0.686
 #     ms, compute the same). The default (DEFAULT_HOST_TRANSFER).
-HOST_TRANSFERS = ("device", "pinned_host", "pinned_out")
+#   "pinned_view": the "pinned_host" program on ONE persistent pinned-host request buffer per batch
+#     size, which the host rewrites in place through a numpy view of its memory (``PinnedRequest``):
+#     no transfer call at all before the program, which copies the request itself, from the same
+#     address every call. Session 28 (H100, experiments/device/check_request_address.py, 60 calls each
+#     in interleaved rounds): the call took 10.31 ms against 10.61 ms with the numpy request
+#     ("pinned_out") and 10.14 ms with a request already on the device (the floor); identical chunks.
+HOST_TRANSFERS = ("device", "pinned_host", "pinned_out", "pinned_view")
 DEFAULT_HOST_TRANSFER = "pinned_out"
 
 
@@ -146,7 +152,41 @@ def host_transfer_shardings(host_transfer: str, device=None):
     host = jax.sharding.SingleDeviceSharding(d, memory_kind="pinned_host")
     if host_transfer == "pinned_out":
         return None, None, host
+    # "pinned_host" and "pinned_view": the request in pinned host memory, copied to the device by the program
     return host, jax.sharding.SingleDeviceSharding(d, memory_kind="device"), host
+
+
+class PinnedRequest:
+    """One persistent request buffer in pinned host memory and a writable numpy view of its bytes
+    (``Policy`` mode "pinned_view"): the host packs each request straight into :attr:`view`, and the
+    program reads :attr:`array`, copying it to the device itself.
+
+    Writing behind a jax array's back is safe here only because ``Policy.run_batch`` writes under its
+    device lock and blocks until the previous call's result is ready (the program has read its request);
+    nothing converts :attr:`array` to numpy (jax caches such a copy). The view is checked once at
+    construction to alias the array's memory; if the runtime copied the buffer instead, it raises.
+    """
+
+    def __init__(self, nbytes: int, sharding):
+        import ctypes
+
+        self.array = jax.block_until_ready(jax.device_put(np.zeros((nbytes,), np.uint8), sharding))
+        kind = getattr(self.array.sharding, "memory_kind", None)
+        if kind != "pinned_host":
+            raise RuntimeError(f"host_transfer='pinned_view': the request buffer landed in {kind!r} memory, not "
+                               "'pinned_host', on this backend; use host_transfer='pinned_out'")
+        try:
+            address = self.array.unsafe_buffer_pointer()
+        except Exception as e:  # noqa: BLE001 - re-raised with the fix
+            raise RuntimeError("host_transfer='pinned_view': this runtime gives no host address for a pinned "
+                               f"buffer ({e}); use host_transfer='pinned_out'") from e
+        self.view = np.ctypeslib.as_array((ctypes.c_uint8 * nbytes).from_address(address))
+        probe = (np.arange(nbytes, dtype=np.int64) * 7 + 3).astype(np.uint8)
+        self.view[:] = probe
+        if not np.array_equal(np.asarray(self.array), probe):  # the one conversion, before any call
+            raise RuntimeError("host_transfer='pinned_view': writes through the view do not reach the pinned "
+                               "buffer on this runtime; use host_transfer='pinned_out'")
+        self.view[:] = 0
 
 
 def _sample_grouped(model_cfg, layout: PackedLayout, to_device, groups: ParamGroups, arrays, packed):
@@ -282,14 +322,18 @@ class Policy:
         return self._grouped
 
     def _call_for(self, batch: int):
-        """``(request layout, jitted fn, its params argument)`` of a ``batch``-row device call."""
+        """``(request layout, jitted fn, its params argument, PinnedRequest or None)`` of a ``batch``-row
+        device call (the PinnedRequest in mode "pinned_view")."""
         key = (batch, self._host_transfer, self.group_params)
         hit = self._call_cache.get(key)
         if hit is None:
             layout = request_layout(self.image_shape, self.state_dim, batch)
             groups, call_params = self._call_params(layout)
-            fn = _jitted_sample_packed(self.model_cfg, layout, self._host_transfer, groups)
-            hit = self._call_cache[key] = (layout, fn, call_params)
+            view = self._host_transfer == "pinned_view"  # the "pinned_host" program, one persistent request
+            fn = _jitted_sample_packed(self.model_cfg, layout, "pinned_host" if view else self._host_transfer,
+                                       groups)
+            staged = PinnedRequest(layout.nbytes, host_transfer_shardings("pinned_view")[0]) if view else None
+            hit = self._call_cache[key] = (layout, fn, call_params, staged)
         return hit
 
     @property
@@ -300,7 +344,8 @@ class Policy:
     @host_transfer.setter
     def host_transfer(self, mode: str) -> None:
         # raises for an unknown mode; the request's sharding is built once here, not on every call
-        self._request_sharding = host_transfer_shardings(mode)[0]
+        sharding = host_transfer_shardings(mode)[0]
+        self._request_sharding = None if mode == "pinned_view" else sharding  # that mode writes in place
         self._host_transfer = mode
 
     # ----------------------------------------------------------------------------- construction
@@ -527,11 +572,15 @@ class Policy:
             "prompt_id": np.asarray([r.prompt_id for r in rows], np.int32),
             "embodiment_id": np.asarray([r.embodiment_id for r in rows], np.int32),
         }
-        layout, fn, call_params = self._call_for(b)
+        layout, fn, call_params, staged = self._call_for(b)
         with self._device_lock:
             t0 = time.perf_counter()
             # ONE buffer for the whole request (each array would be a transfer of its own)
-            packed = layout.pack({**host, "rng": self._next_rng()})
+            if staged is not None:  # "pinned_view": into the persistent pinned buffer (the last call is done)
+                packed = staged.array
+                layout.pack_into(staged.view, {**host, "rng": self._next_rng()})
+            else:
+                packed = layout.pack({**host, "rng": self._next_rng()})
             if self._request_sharding is not None:
                 # into pinned host memory here, not through a pinned_host in_sharding: on an H200 a numpy
                 # argument of such a jit reached the program in device memory after the first call

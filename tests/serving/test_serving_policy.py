@@ -171,9 +171,9 @@ def test_infer_is_sample_fn_on_one_packed_transfer(policy):
     # every host_transfer mode gives the same chunk for the same call key (``got``: the default,
     # "pinned_out": the numpy request into the call, only the result in pinned host memory);
     # "device": both copies around the program; "pinned_host": the request in pinned host memory, both
-    # copies inside the program
+    # copies inside the program; "pinned_view": "pinned_host" with one persistent buffer written in place
     assert policy.host_transfer == "pinned_out"
-    for mode in ("device", "pinned_host"):
+    for mode in ("device", "pinned_host", "pinned_view"):
         policy.host_transfer = mode
         try:
             policy._calls -= 1  # replay the call above: the same key [seed, call count]
@@ -181,6 +181,20 @@ def test_infer_is_sample_fn_on_one_packed_transfer(policy):
         finally:
             policy.host_transfer = wam_policy.DEFAULT_HOST_TRANSFER
         np.testing.assert_array_equal(other, got, err_msg=mode)
+    # "pinned_view" reads each call's bytes afresh from its one buffer: a second, different request
+    # gives that request's chunk (as the default mode does), not the first one's
+    obs_b = {**obs, "image": 255 - obs["image"]}
+    policy.host_transfer = "pinned_view"
+    try:
+        first = policy.infer(obs)
+        staged = policy._call_for(1)[3]
+        via_view = policy.infer(obs_b)["actions"]
+        assert policy._call_for(1)[3] is staged and staged.array.sharding.memory_kind == "pinned_host"
+    finally:
+        policy.host_transfer = wam_policy.DEFAULT_HOST_TRANSFER
+    policy._calls -= 1  # the same key as via_view's call
+    np.testing.assert_array_equal(via_view, policy.infer(obs_b)["actions"])
+    assert not np.array_equal(via_view, first["actions"])
     layout = wam_policy.request_layout(policy.image_shape, policy.state_dim, 1)
     assert wam_policy.host_transfer_shardings("pinned_out")[:2] == (None, None)  # the request as "device"
     out = wam_policy._jitted_sample_packed(policy.model_cfg, layout, "pinned_out")(
@@ -245,6 +259,14 @@ def test_packed_layout_round_trips_bits_and_names_bad_fields():
     for k, v in arrays.items():
         assert out[k].dtype == v.dtype and out[k].shape == v.shape
         np.testing.assert_array_equal(np.asarray(out[k]).view(np.uint8), v.view(np.uint8))  # bit-exact
+    # pack_into an existing (dirty) buffer writes the same field bytes as pack; padding is left alone
+    dirty = np.full((layout.nbytes,), 0xAB, np.uint8)
+    assert layout.pack_into(dirty, arrays) is dirty
+    for name, shape, dtype, off in layout.fields:
+        n = int(np.prod(shape)) * np.dtype(dtype).itemsize
+        np.testing.assert_array_equal(dirty[off: off + n], buf[off: off + n], err_msg=name)
+    with pytest.raises(ValueError, match=f"uint8\\[{layout.nbytes}\\] buffer"):
+        layout.pack_into(np.zeros((layout.nbytes - 8,), np.uint8), arrays)
     with pytest.raises(ValueError, match="'f' must be float32"):
         layout.pack({**arrays, "f": f[:1]})
     with pytest.raises(KeyError, match="'k' missing"):

@@ -44,7 +44,13 @@ class PackedLayout:
 
     def pack(self, arrays: Mapping[str, np.ndarray]) -> np.ndarray:
         """Host arrays (exact shapes and dtypes of the layout) -> one uint8 buffer (nbytes,)."""
-        buf = np.zeros((self.nbytes,), np.uint8)
+        return self.pack_into(np.zeros((self.nbytes,), np.uint8), arrays)
+
+    def pack_into(self, buf: np.ndarray, arrays: Mapping[str, np.ndarray]) -> np.ndarray:
+        """:meth:`pack` into an existing writable uint8 (nbytes,) buffer (e.g. a view of pinned memory);
+        only the fields' bytes are written (the alignment padding keeps what it held). Returns ``buf``."""
+        if buf.dtype != np.uint8 or buf.shape != (self.nbytes,):
+            raise ValueError(f"pack_into needs a uint8[{self.nbytes}] buffer, got {buf.dtype}{list(buf.shape)}")
         for name, shape, dtype, off in self.fields:
             if name not in arrays:
                 raise KeyError(f"packed layout field {name!r} missing from the arrays ({sorted(arrays)})")
