@@ -115,9 +115,9 @@ def _time(fn, args, iters: int, warmup: int, sync, raw: bool = False, hold_previ
 
     Each call's result is freed before the next call, as in a serving loop (the chunk is copied to the
     host and dropped). ``hold_previous`` keeps it alive during the next call instead (this loop before
-    session 27): each result then gets another device address. Session 27's hypothesis, not yet measured:
-    XLA then updates the program's CUDA graph command by command on every call, which would explain why
-    this loop timed the chunk ~1.1 ms slower than Policy.infer's compute part on an H100."""
+    session 27): each result then gets another device address, and XLA re-records the program's CUDA
+    graphs on every call. Measured in session 28 on an H100: the chunk 10.40 ms held against 9.15 ms
+    released (dispatch 2.40 against 1.11 ms), one process, interleaved rounds."""
     for _ in range(warmup):
         sync(fn(*args))
     ms, dispatch = [], []
@@ -705,7 +705,7 @@ def parse_flag_set(item: str) -> tuple[str, str, str]:
         raise ValueError(f"--run.xla-flag-sets entry {item!r} must be NAME=FLAGS or NAME=FLAGS|ARGS (FLAGS may "
                          "be empty or several flags joined by ';'; ARGS are extra command-line args, e.g. "
                          "--cfg.model.motion.attention xla)")
-    return name, " ".join(f for f in flags.split(";") if f), extra
+    return name, " ".join(f for f in flags.split(";") if f), " ".join(a for a in extra.split(";") if a)
 
 
 def run_flag_sets(preset: str, args: BenchArgs) -> dict:
@@ -723,7 +723,7 @@ def run_flag_sets(preset: str, args: BenchArgs) -> dict:
         out = os.path.join(tmp, f"{name}.json")
         cmd = [sys.executable, "-m", "experiments.bench_infer", "--config", preset, "--run.policy-chunk-only",
                "--run.no-policy", "--run.no-torch-ref", "--run.iters", str(args.iters), "--run.warmup",
-               str(args.warmup), "--run.out", out, *extra.replace(";", " ").split()]
+               str(args.warmup), "--run.out", out, *extra.split()]
         env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {flags}".strip()}
         _log(f"flag set {name!r}: XLA_FLAGS={env['XLA_FLAGS']!r}")
         entry: dict = {"xla_flags": env["XLA_FLAGS"], "extra_args": extra.strip()}

@@ -46,11 +46,13 @@ class BenchArgs:
     micro_batch: int = 0  # envs per policy call inside the rollout (0 = all envs)
     # Policy.host_transfer modes timed for Policy.infer, alternating in rounds (the first is the policy's
     # mode for every other measurement; each mode is one more full-size compile, ~80 s on an H200).
+    # "MODE+spin" = that mode with Policy(spin_wait=True) (the same program: no extra compile).
     # "MODE+tree" = that mode with Policy(group_params=False): the params passed as the tree's ~470
     # arrays instead of ParamGroups arrays. "pinned_host" measured the same as "device" in session 21
-    # and is left out by default; "pinned_out" (Policy's default) was 0.46 ms faster than "device" on an
-    # H100 in session 24.
-    host_transfers: tuple[str, ...] = ("pinned_out", "pinned_out+tree")
+    # and is left out by default; "pinned_out" (the default in sessions 24-27) was 0.46 ms faster than
+    # "device" on an H100 in session 24, and "pinned_view" (the default since session 28) 0.28 ms faster
+    # than "pinned_out". "MODE+tree" rows ran in sessions 25-27 (the tree ~0.8 ms slower) and are left out.
+    host_transfers: tuple[str, ...] = ("pinned_view", "pinned_view+spin", "pinned_out")
     rounds: int = 2
     profile_host: bool = True  # cProfile one more round of Policy.infer (first mode): the host's share
     out: str = "runs/bench_policy.json"
@@ -133,12 +135,14 @@ def run_policy_bench(cfg, out: str | None = None, args: BenchArgs = BenchArgs())
             failed[mode] = f"{type(e).__name__}: {e}"[:600]
             print(f"[bench_policy] host_transfer {mode!r} failed, dropped: {failed[mode]}", flush=True)
 
-    def set_mode(mode: str) -> None:  # "pinned_out" / "pinned_out+tree" (see BenchArgs.host_transfers)
-        transfer, _, grouping = mode.partition("+")
-        if grouping not in ("", "tree"):
-            raise ValueError(f"--run.host-transfers entry {mode!r}: expected MODE or MODE+tree")
+    def set_mode(mode: str) -> None:  # e.g. "pinned_view" / "pinned_out+tree" (see BenchArgs.host_transfers)
+        transfer, *suffixes = mode.split("+")
+        if not set(suffixes) <= {"tree", "spin"}:
+            raise ValueError(f"--run.host-transfers entry {mode!r}: expected MODE, MODE+tree, MODE+spin or "
+                             "MODE+tree+spin")
         policy.host_transfer = transfer
-        policy.group_params = grouping != "tree"
+        policy.group_params = "tree" not in suffixes
+        policy.spin_wait = "spin" in suffixes
 
     for mode in reversed(args.host_transfers):  # ends on the first mode: the one every later call uses
         set_mode(mode)
@@ -180,7 +184,7 @@ def run_policy_bench(cfg, out: str | None = None, args: BenchArgs = BenchArgs())
         for m, v in by_mode.items()}
     set_mode(args.host_transfers[0])
     res["infer"] = {**res["infer_by_host_transfer"][args.host_transfers[0]], "host_transfer": policy.host_transfer,
-                    "group_params": policy.group_params}
+                    "group_params": policy.group_params, "spin_wait": policy.spin_wait}
     if args.profile_host:
         res["infer_host_profile"] = _host_profile(lambda: [policy.infer(o) for o in obs])
     res["transfer"] = transfer_bench(policy.image_shape, policy.state_dim, policy.horizon, policy.action_dim,

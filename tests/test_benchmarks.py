@@ -42,10 +42,11 @@ def test_bench_infer_quick_runs_and_its_layouts_agree(tmp_path, repo_root):
     assert r["jax"]["time_cond_max_abs_diff"] < 1e-4
     assert r["jax"]["policy_layout_max_abs_diff"] < 1e-4
     assert r["policy"]["infer"]["median_ms"] > 0
-    # Policy.infer timed in each default mode (grouped params, and the params tree), and the transfer rows
-    # of the trivial program
+    # Policy.infer timed in each default mode (the persistent pinned request, waited on by sleeping or by
+    # polling, and the numpy request), and the transfer rows of the trivial program
     assert {m: v["median_ms"] > 0 for m, v in r["policy"]["infer_by_host_transfer"].items()} == {
-        "pinned_out": True, "pinned_out+tree": True}
+        "pinned_view": True, "pinned_view+spin": True, "pinned_out": True}
+    assert r["policy"]["infer"]["host_transfer"] == "pinned_view"
     assert r["policy"]["infer"]["group_params"] is True
     assert r["policy"]["transfer"]["packed_numpy_arg/pinned_out+asarray"]["median_ms"] > 0
     assert "n/a" in r["goal"] and "goal >= 100 Hz" in stdout  # the goal is never claimed off its card
@@ -142,6 +143,8 @@ def test_flag_set_entries_parse_and_bad_ones_are_named():
     assert parse_flag_set("graphs=--xla_a=FUSION,CUBLAS;--xla_b=1") == ("graphs", "--xla_a=FUSION,CUBLAS --xla_b=1", "")
     assert parse_flag_set("video_xla=|--cfg.model.video.attention=xla") == (
         "video_xla", "", "--cfg.model.video.attention=xla")
+    assert parse_flag_set("v=|--run.no-tree-chunk;--cfg.model.video.attention;xla") == (
+        "v", "", "--run.no-tree-chunk --cfg.model.video.attention xla")
     with pytest.raises(ValueError, match="entry 'nameless' must be NAME=FLAGS"):
         parse_flag_set("nameless")
 

@@ -115,15 +115,17 @@ def request_layout(image_shape: tuple[int, ...], state_dim: int, batch: int) -> 
 #     fetch (d2h 0.55 -> 0.05 ms) and paid 0.52 ms more for its request's device_put (pack 0.07 -> 0.59
 #     ms); this mode keeps the saving without the cost. Session 24 (H100, 100 calls of each in
 #     alternating rounds): Policy.infer 11.56 ms against 12.02 ms in "device" (d2h 0.065 against 0.686
-#     ms, compute the same). The default (DEFAULT_HOST_TRANSFER).
+#     ms, compute the same). The default until session 28.
 #   "pinned_view": the "pinned_host" program on ONE persistent pinned-host request buffer per batch
 #     size, which the host rewrites in place through a numpy view of its memory (``PinnedRequest``):
 #     no transfer call at all before the program, which copies the request itself, from the same
 #     address every call. Session 28 (H100, experiments/device/check_request_address.py, 60 calls each
 #     in interleaved rounds): the call took 10.31 ms against 10.61 ms with the numpy request
 #     ("pinned_out") and 10.14 ms with a request already on the device (the floor); identical chunks.
+#     bench_policy, both modes in alternating rounds on one H100: Policy.infer 10.81 against 11.10 ms.
+#     The default (DEFAULT_HOST_TRANSFER).
 HOST_TRANSFERS = ("device", "pinned_host", "pinned_out", "pinned_view")
-DEFAULT_HOST_TRANSFER = "pinned_out"
+DEFAULT_HOST_TRANSFER = "pinned_view"
 
 
 def _sample_packed(model_cfg, layout: PackedLayout, to_device, params: dict, packed: jax.Array) -> jax.Array:
@@ -238,9 +240,10 @@ class Policy:
       model_cfg: the ModelConfig that ``params["model"]`` belongs to (default ``cfg.model``;
         :meth:`create` passes the cached-text config).
       host_transfer: where a call's request and result live (``HOST_TRANSFERS``; see there): "device"
-        (copied around the program), "pinned_host" (copied by the program) or "pinned_out" (the
-        default: only the result copied by the program, 0.46 ms less per call on an H100). The same
-        numbers; only the fixed cost per call differs. May be changed between calls (each mode compiles
+        (copied around the program), "pinned_host" (copied by the program), "pinned_out" (only the
+        result copied by the program, 0.46 ms less per call than "device" on an H100) or "pinned_view"
+        (the default: "pinned_host" on one persistent request buffer written in place, another 0.28 ms
+        less on an H100). The same numbers; only the fixed cost per call differs. May be changed between calls (each mode compiles
         once).
       group_params: pass :meth:`run_batch`'s device call the params as ``ParamGroups`` arrays (same-shape
         leaves stacked, unread leaves dropped; ``wam_jax.serving.param_groups``) instead of the ~470
@@ -248,12 +251,16 @@ class Policy:
         an H100 host; session 25: ``infer`` 10.69 against 11.39 ms). Bit-identical on CPU; on a GPU the
         differently compiled program may round bf16 differently (0.027 max on random weights). Costs one
         extra copy of the small leaves; :meth:`sample_fn` users keep the tree (:attr:`params`).
+      spin_wait: wait for each call's result by polling it (one CPU core busy during the ~10 ms call)
+        instead of sleeping on its completion event. The question it answers: the host parts of a call
+        (validation, packing, the result's copy, ~20-40 us of work on an idle CPU) took 0.5-0.7 ms on the
+        H100 hosts, as if the core slowed down while the thread slept. Off by default until measured.
     """
 
     def __init__(self, cfg: Config, params: dict, prompts: Sequence[str], *, embodiment_id: int = 0,
                  state_fn=None, state_fn_jax=None, raw_state_dim: int | None = None, max_batch: int = 8,
                  seed: int = 0, metadata: dict | None = None, model_cfg=None,
-                 host_transfer: str = DEFAULT_HOST_TRANSFER, group_params: bool = True):
+                 host_transfer: str = DEFAULT_HOST_TRANSFER, group_params: bool = True, spin_wait: bool = False):
         from wam_jax.models.wam import MotionWAM
 
         missing = {"model", "prompts", "action_scale", "action_offset"} - set(params)
@@ -280,6 +287,7 @@ class Policy:
         self.image_shape = (w.image_size, w.image_size * w.num_views, 3)
         self.horizon, self.action_dim, self.state_dim = m.horizon, m.action_dim, m.state_dim
         self.group_params = bool(group_params)
+        self.spin_wait = bool(spin_wait)
         self.params = params  # device_put by the setter, which also drops the grouped copy
         # the per-call key is made on the host (a raw threefry key [seed, call counter]): no device
         # dispatch of its own before each chunk
@@ -557,7 +565,7 @@ class Policy:
         into one buffer (``request_layout``; with ``host_transfer="pinned_host"`` also its copy into
         pinned host memory); ``compute_ms`` the jitted call until its result is ready
         (the request's copy, the dispatch and the program); ``d2h_ms`` the result to host numpy (its copy
-        is started as soon as the result exists; with ``host_transfer`` "pinned_host" or "pinned_out"
+        is started as soon as the result exists; with ``host_transfer`` "pinned_host", "pinned_out" or "pinned_view"
         the program wrote it to host memory already).
         """
         t_start = time.perf_counter()
@@ -590,7 +598,10 @@ class Policy:
             out = fn(call_params, packed)
             if self._host_transfer == "device":  # start the fetch as soon as the result exists; the
                 out.copy_to_host_async()  # other modes' programs write it to pinned host memory
-            out = jax.block_until_ready(out)
+            if self.spin_wait:  # poll instead of sleeping on the event (sleep(0) lets other threads run)
+                while not out.is_ready():
+                    time.sleep(0)
+            out = jax.block_until_ready(out)  # (raises a failed program's error)
             t2 = time.perf_counter()
             result = np.array(out)[:n]  # one writable host copy; the outputs are views of it
             t3 = time.perf_counter()
@@ -745,8 +756,8 @@ def load_policy(checkpoint_dir: str, *, embodiment: str | None = None, max_batch
       step: checkpoint step (default: the latest).
       vae_conv_impl, motion_attention: kernel choices, see :meth:`Policy.create` (default: "gemm" and
         "xla" on accelerators, the checkpoint config's on CPU).
-      host_transfer: see :class:`Policy` (default "pinned_out": on an H100 0.46 ms per call less than
-        "device", session 24; "pinned_host" ran on an H200 at the speed of "device", session 21).
+      host_transfer: see :class:`Policy` (default "pinned_view": on an H100 0.28 ms per call less than
+        "pinned_out", session 28, which was 0.46 ms less than "device", session 24).
     """
     from pathlib import Path
 

@@ -169,11 +169,11 @@ def test_infer_is_sample_fn_on_one_packed_transfer(policy):
     np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-5)
 
     # every host_transfer mode gives the same chunk for the same call key (``got``: the default,
-    # "pinned_out": the numpy request into the call, only the result in pinned host memory);
-    # "device": both copies around the program; "pinned_host": the request in pinned host memory, both
-    # copies inside the program; "pinned_view": "pinned_host" with one persistent buffer written in place
-    assert policy.host_transfer == "pinned_out"
-    for mode in ("device", "pinned_host", "pinned_view"):
+    # "pinned_view": "pinned_host" with one persistent buffer written in place); "pinned_out": the numpy
+    # request into the call, only the result in pinned host memory; "device": both copies around the
+    # program; "pinned_host": the request in pinned host memory, both copies inside the program
+    assert policy.host_transfer == "pinned_view" == wam_policy.DEFAULT_HOST_TRANSFER
+    for mode in ("device", "pinned_host", "pinned_out"):
         policy.host_transfer = mode
         try:
             policy._calls -= 1  # replay the call above: the same key [seed, call count]
@@ -181,19 +181,26 @@ def test_infer_is_sample_fn_on_one_packed_transfer(policy):
         finally:
             policy.host_transfer = wam_policy.DEFAULT_HOST_TRANSFER
         np.testing.assert_array_equal(other, got, err_msg=mode)
-    # "pinned_view" reads each call's bytes afresh from its one buffer: a second, different request
-    # gives that request's chunk (as the default mode does), not the first one's
-    obs_b = {**obs, "image": 255 - obs["image"]}
-    policy.host_transfer = "pinned_view"
+    policy.spin_wait = True  # polling for the result instead of sleeping on it: the same chunk
     try:
-        first = policy.infer(obs)
-        staged = policy._call_for(1)[3]
-        via_view = policy.infer(obs_b)["actions"]
-        assert policy._call_for(1)[3] is staged and staged.array.sharding.memory_kind == "pinned_host"
+        policy._calls -= 1
+        np.testing.assert_array_equal(policy.infer(obs)["actions"], got)
+    finally:
+        policy.spin_wait = False
+    # "pinned_view" reads each call's bytes afresh from its one buffer: a second, different request
+    # gives that request's chunk (as "pinned_out" does), not the first one's
+    obs_b = {**obs, "image": 255 - obs["image"]}
+    first = policy.infer(obs)
+    staged = policy._call_for(1)[3]
+    via_view = policy.infer(obs_b)["actions"]
+    assert policy._call_for(1)[3] is staged and staged.array.sharding.memory_kind == "pinned_host"
+    policy.host_transfer = "pinned_out"
+    try:
+        assert policy._call_for(1)[3] is None
+        policy._calls -= 1  # the same key as via_view's call
+        np.testing.assert_array_equal(via_view, policy.infer(obs_b)["actions"])
     finally:
         policy.host_transfer = wam_policy.DEFAULT_HOST_TRANSFER
-    policy._calls -= 1  # the same key as via_view's call
-    np.testing.assert_array_equal(via_view, policy.infer(obs_b)["actions"])
     assert not np.array_equal(via_view, first["actions"])
     layout = wam_policy.request_layout(policy.image_shape, policy.state_dim, 1)
     assert wam_policy.host_transfer_shardings("pinned_out")[:2] == (None, None)  # the request as "device"

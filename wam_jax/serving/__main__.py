@@ -31,9 +31,10 @@ class ServeArgs:
     # attention; default: "gemm" and "xla" on accelerators, the checkpoint config's on CPU
     vae_conv_impl: str = ""
     motion_attention: str = ""
-    # where a call's request and result live: "pinned_out" (default), "device" or "pinned_host"
-    # (Policy.host_transfer)
-    host_transfer: str = "pinned_out"
+    # where a call's request and result live: "pinned_view" (default), "pinned_out", "device" or
+    # "pinned_host" (Policy.host_transfer)
+    host_transfer: str = "pinned_view"
+    spin_wait: bool = False  # poll each call's result instead of sleeping on it (Policy.spin_wait; one busy core)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -45,6 +46,7 @@ def main(argv: list[str] | None = None) -> None:
     policy = load_policy(args.checkpoint, embodiment=args.embodiment or None, max_batch=args.max_batch,
                          seed=args.seed, vae_conv_impl=args.vae_conv_impl or None,
                          motion_attention=args.motion_attention or None, host_transfer=args.host_transfer)
+    policy.spin_wait = args.spin_wait
     if args.warmup:
         times = policy.warmup()
         print("compiled batch sizes: " + ", ".join(f"{b}: {t:.1f}s" for b, t in times.items()), flush=True)
