@@ -122,7 +122,8 @@ def request_layout(image_shape: tuple[int, ...], state_dim: int, batch: int) -> 
 #     address every call. Session 28 (H100, experiments/device/check_request_address.py, 60 calls each
 #     in interleaved rounds): the call took 10.31 ms against 10.61 ms with the numpy request
 #     ("pinned_out") and 10.14 ms with a request already on the device (the floor); identical chunks.
-#     bench_policy, both modes in alternating rounds on one H100: Policy.infer 10.81 against 11.10 ms.
+#     bench_policy, both modes in alternating rounds on one H100: Policy.infer 10.81 against 11.10 ms
+#     (a slow host; 9.00 ms on a fast one).
 #     The default (DEFAULT_HOST_TRANSFER).
 HOST_TRANSFERS = ("device", "pinned_host", "pinned_out", "pinned_view")
 DEFAULT_HOST_TRANSFER = "pinned_view"
@@ -254,7 +255,8 @@ class Policy:
       spin_wait: wait for each call's result by polling it (one CPU core busy during the ~10 ms call)
         instead of sleeping on its completion event. The question it answers: the host parts of a call
         (validation, packing, the result's copy, ~20-40 us of work on an idle CPU) took 0.5-0.7 ms on the
-        H100 hosts, as if the core slowed down while the thread slept. Off by default until measured.
+        H100 hosts, as if the core slowed down while the thread slept. Measured (session 28, H100):
+        8.92 against 9.00 ms per call, so it stays off by default.
     """
 
     def __init__(self, cfg: Config, params: dict, prompts: Sequence[str], *, embodiment_id: int = 0,
