@@ -6,7 +6,7 @@ and a trivial program with the same transfers took only 0.27 ms. The held-result
 re-records a CUDA graph whose buffers moved. This times Policy's own jitted call (cosmos2b, random
 params, batch 1) in interleaved rounds with the request given as:
 
-  numpy_arg        the packed numpy buffer (Policy.run_batch today; the call copies it to a new buffer);
+  numpy_arg        the packed numpy buffer (Policy's "pinned_out" mode: the call copies it to a new buffer);
   device_fixed     one device buffer made once (the floor: no copy, the same address every call);
   device_put_each  ``jax.device_put`` of the numpy buffer, then the call on it;
   donated_update   a tiny donated program writes the numpy buffer into one persistent device buffer (the
