@@ -155,8 +155,10 @@ def host_transfer_shardings(host_transfer: str, device=None):
     host = jax.sharding.SingleDeviceSharding(d, memory_kind="pinned_host")
     if host_transfer == "pinned_out":
         return None, None, host
-    # "pinned_host" and "pinned_view": the request in pinned host memory, copied to the device by the program
-    return host, jax.sharding.SingleDeviceSharding(d, memory_kind="device"), host
+    on_device = jax.sharding.SingleDeviceSharding(d, memory_kind="device")
+    if host_transfer == "pinned_view":  # the request already in pinned memory (PinnedRequest): no put per call
+        return None, on_device, host
+    return host, on_device, host
 
 
 class PinnedRequest:
@@ -339,10 +341,10 @@ class Policy:
         if hit is None:
             layout = request_layout(self.image_shape, self.state_dim, batch)
             groups, call_params = self._call_params(layout)
-            view = self._host_transfer == "pinned_view"  # the "pinned_host" program, one persistent request
-            fn = _jitted_sample_packed(self.model_cfg, layout, "pinned_host" if view else self._host_transfer,
-                                       groups)
-            staged = PinnedRequest(layout.nbytes, host_transfer_shardings("pinned_view")[0]) if view else None
+            fn = _jitted_sample_packed(self.model_cfg, layout, self._host_transfer, groups)
+            staged = None
+            if self._host_transfer == "pinned_view":  # one persistent request in pinned host memory
+                staged = PinnedRequest(layout.nbytes, host_transfer_shardings("pinned_host")[0])
             hit = self._call_cache[key] = (layout, fn, call_params, staged)
         return hit
 
@@ -354,8 +356,7 @@ class Policy:
     @host_transfer.setter
     def host_transfer(self, mode: str) -> None:
         # raises for an unknown mode; the request's sharding is built once here, not on every call
-        sharding = host_transfer_shardings(mode)[0]
-        self._request_sharding = None if mode == "pinned_view" else sharding  # that mode writes in place
+        self._request_sharding = host_transfer_shardings(mode)[0]
         self._host_transfer = mode
 
     # ----------------------------------------------------------------------------- construction

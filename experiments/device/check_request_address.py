@@ -67,12 +67,8 @@ def main(out_path: str | None = None, preset: str = "cosmos2b", iters: int = 15,
         state["buf"] = update(state["buf"], packed_np)
         return fn(call_params, state["buf"])
 
-    def numpy_arg_held():
-        out = fn(call_params, packed_np)
-        return out
-
     variants = {"numpy_arg": numpy_arg, "device_fixed": device_fixed, "device_put_each": device_put_each,
-                "donated_update": donated_update, "numpy_arg_held": numpy_arg_held}
+                "donated_update": donated_update, "numpy_arg_held": numpy_arg}  # held: by the loop
     res: dict = {}
     if jax.default_backend() == "gpu":
         from wam_jax.policy import _jitted_sample_packed, host_transfer_shardings

@@ -204,6 +204,7 @@ def test_infer_is_sample_fn_on_one_packed_transfer(policy):
     assert not np.array_equal(via_view, first["actions"])
     layout = wam_policy.request_layout(policy.image_shape, policy.state_dim, 1)
     assert wam_policy.host_transfer_shardings("pinned_out")[:2] == (None, None)  # the request as "device"
+    assert wam_policy.host_transfer_shardings("pinned_view")[0] is None  # written in place, never put
     out = wam_policy._jitted_sample_packed(policy.model_cfg, layout, "pinned_out")(
         policy.params, layout.pack({**one, "rng": key}))
     assert out.sharding.memory_kind == "pinned_host"

@@ -31,9 +31,9 @@ class ServeArgs:
     # attention; default: "gemm" and "xla" on accelerators, the checkpoint config's on CPU
     vae_conv_impl: str = ""
     motion_attention: str = ""
-    # where a call's request and result live: "pinned_view" (default), "pinned_out", "device" or
-    # "pinned_host" (Policy.host_transfer)
-    host_transfer: str = "pinned_view"
+    # where a call's request and result live: "pinned_view", "pinned_out", "device" or "pinned_host"
+    # (Policy.host_transfer; "" = its default, wam_jax.policy.DEFAULT_HOST_TRANSFER)
+    host_transfer: str = ""
     spin_wait: bool = False  # poll each call's result instead of sleeping on it (Policy.spin_wait; one busy core)
 
 
@@ -45,7 +45,8 @@ def main(argv: list[str] | None = None) -> None:
 
     policy = load_policy(args.checkpoint, embodiment=args.embodiment or None, max_batch=args.max_batch,
                          seed=args.seed, vae_conv_impl=args.vae_conv_impl or None,
-                         motion_attention=args.motion_attention or None, host_transfer=args.host_transfer)
+                         motion_attention=args.motion_attention or None,
+                         **({"host_transfer": args.host_transfer} if args.host_transfer else {}))
     policy.spin_wait = args.spin_wait
     if args.warmup:
         times = policy.warmup()
